@@ -1,0 +1,223 @@
+"""The ``equivreg`` command line: thin wrappers over the Python API.
+
+Exit status: 0 on success, 2 for bad input (one line on stderr naming the file and the problem).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import EquivregError, InputError
+from .models import ENCODER_PRESETS, UntrainedModelWarning, load_model
+from .models.model import DEFAULT_WEIGHTS
+
+LOW_CONFIDENCE = 0.02
+
+WEIGHTS_HELP = (
+    "weights to use: a checkpoint path, 'default' (now %s), or 'init:PRESET' for the seeded untrained "
+    "encoder of a preset (%s)" % (DEFAULT_WEIGHTS, ", ".join(ENCODER_PRESETS))
+)
+
+
+def _warn(message: str) -> None:
+    print(f"equivreg: warning: {message}", file=sys.stderr)
+
+
+def _showwarning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+    _warn(str(message))
+
+
+def _add_model_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--weights", default="default", metavar="NAME|PATH", help=WEIGHTS_HELP)
+    p.add_argument(
+        "--points",
+        type=int,
+        default=1024,
+        metavar="N",
+        help="subsample clouds with more points to N (default 1024, as the paper); 0 uses every point",
+    )
+    p.add_argument(
+        "--sampling",
+        choices=("fps", "random"),
+        default="fps",
+        help="subsampling: farthest-point (default; orientation-independent) or random (seeded)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed for random subsampling and mesh surface sampling")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="equivreg",
+        description="Global, correspondence-free rotational registration of point clouds with "
+        "SO(3)-equivariant features (Zhu et al., CoRL 2021).",
+    )
+    parser.add_argument("--version", action="version", version=f"equivreg {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    reg = sub.add_parser(
+        "register",
+        help="estimate the rotation (and translation) aligning SOURCE onto TARGET",
+        description="Estimate R and t with target ≈ R·source + t. Clouds: PLY, PCD, XYZ/TXT/CSV, NPY/NPZ; "
+        "meshes (OFF, OBJ, STL, GLB, PLY with faces) are sampled on their surface. The rotation is "
+        "global: its accuracy does not depend on the initial angle. t aligns the centroids (exact for "
+        "fully overlapping clouds).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="JSON keys: source, target, rotation (3x3, row-major, target ≈ R·source), translation, "
+        "quaternion (w, x, y, z), confidence, residual, singular_values, seconds.\n"
+        "--pairs CSV: header 'source,target'; relative paths are taken from the CSV's folder; "
+        "results print one per line in input order.",
+    )
+    reg.add_argument("source", nargs="?", help="source cloud or mesh file")
+    reg.add_argument("target", nargs="?", help="target cloud or mesh file")
+    reg.add_argument("--pairs", metavar="PAIRS.csv", help="register every row of a CSV with columns source,target (batched)")
+    reg.add_argument("--output", metavar="ALIGNED.ply", help="write the source, moved onto the target, as a PLY file")
+    reg.add_argument("--json", action="store_true", help="print JSON (one object per pair and line) instead of text")
+    _add_model_options(reg)
+
+    demo = sub.add_parser(
+        "demo",
+        help="register rotated copies of built-in procedural shapes and print the error table",
+        description="No data needed: generates asymmetric procedural shapes, registers rotated, permuted "
+        "and translated copies at max initial angles 0, 30, ..., 180 (the paper's protocol) and prints "
+        "the mean rotation error per column.",
+    )
+    demo.add_argument("--weights", default="default", metavar="NAME|PATH", help=WEIGHTS_HELP)
+    demo.add_argument("--trials", type=int, default=3, help="random rotations per shape and column (default 3)")
+    demo.add_argument("--points", type=int, default=1024, help="points per cloud (default 1024)")
+    demo.add_argument("--seed", type=int, default=0)
+    return parser
+
+
+def _read_pairs(csv_path: str) -> list[tuple[str, str]]:
+    path = Path(csv_path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            fields = [c.strip().lower() for c in (reader.fieldnames or [])]
+            if "source" not in fields or "target" not in fields:
+                raise InputError(f"{path}: needs a header line with columns 'source' and 'target', got {reader.fieldnames}")
+            reader.fieldnames = fields
+            rows = []
+            for i, row in enumerate(reader, start=2):
+                src, tgt = (row.get("source") or "").strip(), (row.get("target") or "").strip()
+                if not src or not tgt:
+                    raise InputError(f"{path}: line {i} lacks a source or a target")
+                rows.append(tuple(str(p if Path(p).is_absolute() else path.parent / p) for p in (src, tgt)))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(f"{path}: not a readable CSV file ({exc})") from None
+    if not rows:
+        raise InputError(f"{path}: no pairs listed")
+    return rows
+
+
+def _print_text(res) -> None:  # noqa: ANN001
+    R = np.asarray(res.rotation)
+    print(f"source: {res.source}  ({res.diagnostics['points'][0]} points used)")
+    print(f"target: {res.target}  ({res.diagnostics['points'][1]} points used)")
+    print("rotation R (target ≈ R·source + t):")
+    for row in R:
+        print("  [" + "  ".join(f"{v: .9f}" for v in row) + "]")
+    print("translation t: [" + "  ".join(f"{v: .9g}" for v in res.translation) + "]")
+    q = res.quaternion
+    print(f"rotation angle: {res.angle_deg:.4f} deg   quaternion (w, x, y, z): [{q[0]:.9f}, {q[1]:.9f}, {q[2]:.9f}, {q[3]:.9f}]")
+    print(f"confidence: {res.confidence:.3f}   feature residual: {res.residual:.2e}   time: {res.seconds:.3f} s")
+
+
+def _cmd_register(args: argparse.Namespace) -> int:
+    from .io import read_points, write_ply
+    from .registration import register_many
+
+    if args.pairs and (args.source or args.target):
+        raise InputError("give either SOURCE TARGET or --pairs PAIRS.csv, not both")
+    if args.pairs and args.output:
+        raise InputError("--output writes one aligned cloud: use it with SOURCE TARGET, not --pairs")
+    if not args.pairs and not (args.source and args.target):
+        raise InputError("register needs SOURCE and TARGET files (or --pairs PAIRS.csv)")
+    if args.points < 0:
+        raise InputError(f"--points must be >= 0, got {args.points}")
+    files = _read_pairs(args.pairs) if args.pairs else [(args.source, args.target)]
+    model = load_model(args.weights)
+    start = time.perf_counter()
+    clouds = {p: read_points(p, seed=args.seed) for p in dict.fromkeys(f for pair in files for f in pair)}
+    results = register_many(
+        [(clouds[s], clouds[t]) for s, t in files],
+        model=model,
+        points=args.points or None,
+        sampling=args.sampling,
+        seed=args.seed,
+        names=files,
+    )
+    per_pair = (time.perf_counter() - start) / len(files)
+    for res in results:
+        if res.confidence < LOW_CONFIDENCE:
+            _warn(
+                f"{res.source} -> {res.target}: low confidence {res.confidence:.3f}: the shape looks symmetric or "
+                "the features degenerate, so the rotation may be one of several that fit equally well"
+            )
+        record = res.to_dict() | {"seconds": per_pair}
+        if args.json:
+            print(json.dumps(record))
+        elif len(results) > 1:
+            print(f"{res.source}\t{res.target}\tangle={res.angle_deg:.3f}deg\tconfidence={res.confidence:.3f}")
+        else:
+            _print_text(res)
+    if args.output:
+        write_ply(args.output, results[0].apply(clouds[files[0][0]]))
+        if not args.json:
+            print(f"aligned source written to {args.output}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import format_demo, run_demo
+
+    if args.trials < 1 or args.points < 32:
+        raise InputError("demo needs --trials >= 1 and --points >= 32")
+    model = load_model(args.weights)
+    print(format_demo(run_demo(model, trials=args.trials, points=args.points, seed=args.seed)))
+    return 0
+
+
+def _tune_allocator() -> None:
+    """Keep glibc from returning big tensor buffers to the OS after every op (mmap churn dominated
+    CPU time here: 190 -> 98 ms per cloud in batches of 32). Process-wide, so only the CLI does it."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-4, 0)  # M_MMAP_MAX: serve big blocks from the heap
+        libc.mallopt(-1, 1 << 30)  # M_TRIM_THRESHOLD: keep up to 1 GiB of freed heap
+    except (OSError, AttributeError):
+        pass  # not glibc: nothing to tune
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    _tune_allocator()
+    warnings.showwarning = _showwarning
+    warnings.simplefilter("once", UntrainedModelWarning)
+    try:
+        return {"register": _cmd_register, "demo": _cmd_demo}[args.command](args)
+    except EquivregError as exc:
+        print(f"equivreg: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("equivreg: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

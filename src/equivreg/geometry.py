@@ -1,0 +1,231 @@
+"""Rotations, the paper's sampling protocol, angular errors and weighted Kabsch/Horn alignment.
+
+Conventions used everywhere in equivreg:
+
+* points are rows: a cloud is ``[N, 3]`` (or ``[B, N, 3]``), and rotating it by ``R`` gives ``P @ R.T``;
+* ``R`` maps source to target: ``target ≈ source @ R.T + t``;
+* quaternions are ``(w, x, y, z)`` with ``w >= 0`` (roma uses ``xyzw`` internally);
+* angles are in degrees at the public boundary.
+
+The heavy lifting is done by `roma <https://naver.github.io/roma/>`_ (rotation conversions and a
+special-Procrustes solver whose backward pass is damped when singular values are close).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import roma
+import torch
+
+from .errors import DegenerateInputError
+
+__all__ = [
+    "DegenerateInputError",
+    "Alignment",
+    "random_rotation",
+    "uniform_rotation",
+    "rotation_error_deg",
+    "chordal_distance",
+    "matrix_to_quaternion",
+    "quaternion_to_matrix",
+    "matrix_to_axis_angle",
+    "axis_angle_to_matrix",
+    "kabsch",
+    "cloud_singular_values",
+    "check_cloud_rank",
+]
+
+
+class Alignment(NamedTuple):
+    """Result of :func:`kabsch`: ``target ≈ source @ rotation.T + translation``."""
+
+    rotation: torch.Tensor  # [..., 3, 3]
+    translation: torch.Tensor  # [..., 3]
+    singular_values: torch.Tensor  # [..., 3], descending, of the weighted cross-covariance
+
+
+def _generator_device(generator: torch.Generator | None, device: torch.device | str | None) -> torch.device:
+    if device is not None:
+        return torch.device(device)
+    return generator.device if generator is not None else torch.device("cpu")
+
+
+def random_rotation(
+    n: int,
+    max_angle_deg: float,
+    *,
+    generator: torch.Generator | None = None,
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str | None = None,
+) -> torch.Tensor:
+    """The paper's protocol: axis uniform on the sphere, angle uniform in ``[0, max_angle_deg]``.
+
+    Returns ``[n, 3, 3]`` rotation matrices.
+
+    >>> R = random_rotation(4, 30.0, generator=torch.Generator().manual_seed(0))
+    >>> R.shape, bool((rotation_error_deg(R, torch.eye(3, dtype=R.dtype)) <= 30.0 + 1e-9).all())
+    (torch.Size([4, 3, 3]), True)
+    """
+    if not 0.0 <= max_angle_deg <= 180.0:
+        raise ValueError(f"max_angle_deg must lie in [0, 180], got {max_angle_deg}")
+    dev = _generator_device(generator, device)
+    axis = torch.randn(n, 3, generator=generator, dtype=dtype, device=dev)  # [n, 3]
+    axis = axis / axis.norm(dim=-1, keepdim=True)
+    angle = torch.rand(n, 1, generator=generator, dtype=dtype, device=dev) * math.radians(max_angle_deg)
+    return roma.rotvec_to_rotmat(axis * angle)
+
+
+def uniform_rotation(
+    n: int,
+    *,
+    generator: torch.Generator | None = None,
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str | None = None,
+) -> torch.Tensor:
+    """Rotations drawn uniformly (Haar measure) on SO(3): ``[n, 3, 3]``.
+
+    >>> R = uniform_rotation(2, generator=torch.Generator().manual_seed(0))
+    >>> bool(torch.allclose(R @ R.transpose(-1, -2), torch.eye(3, dtype=R.dtype).expand(2, 3, 3)))
+    True
+    """
+    dev = _generator_device(generator, device)
+    q = torch.randn(n, 4, generator=generator, dtype=dtype, device=dev)  # normal in R^4 -> uniform on S^3
+    return roma.unitquat_to_rotmat(q / q.norm(dim=-1, keepdim=True))
+
+
+def rotation_error_deg(R_est: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
+    """Isotropic rotation error ``angle(R_estᵀ R_gt)`` in degrees, ``[...]``.
+
+    Computed as ``2·atan2(|v|, |w|)`` of the relative rotation's quaternion, which is accurate near
+    both 0° and 180° (unlike ``acos((tr − 1)/2)``).
+
+    >>> a = axis_angle_to_matrix(torch.tensor([0.0, 0.0, 1e-7], dtype=torch.float64))
+    >>> float(rotation_error_deg(a, torch.eye(3, dtype=torch.float64)))  # doctest: +ELLIPSIS
+    5.729577...e-06
+    """
+    R_rel = R_est.transpose(-1, -2) @ R_gt
+    q = roma.rotmat_to_unitquat(R_rel)  # [..., 4] xyzw
+    return torch.rad2deg(2.0 * torch.atan2(q[..., :3].norm(dim=-1), q[..., 3].abs()))
+
+
+def chordal_distance(R_est: torch.Tensor, R_gt: torch.Tensor, *, squared: bool = True) -> torch.Tensor:
+    """Chordal distance ``‖R_gtᵀ R_est − I‖_F`` (squared by default: the paper's registration loss).
+
+    Equals ``2√2·sin(θ/2)``, ``θ`` the rotation error.
+
+    >>> R = axis_angle_to_matrix(torch.tensor([0.0, 0.0, math.pi], dtype=torch.float64))
+    >>> float(chordal_distance(R, torch.eye(3, dtype=torch.float64)))
+    8.0
+    """
+    eye = torch.eye(3, dtype=R_est.dtype, device=R_est.device)
+    d2 = ((R_gt.transpose(-1, -2) @ R_est - eye) ** 2).sum(dim=(-1, -2))
+    return d2 if squared else d2.sqrt()
+
+
+def matrix_to_quaternion(R: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices ``[..., 3, 3]`` to unit quaternions ``(w, x, y, z)`` with ``w >= 0``."""
+    q = roma.quat_xyzw_to_wxyz(roma.rotmat_to_unitquat(R))
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
+def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    """Quaternions ``(w, x, y, z)`` ``[..., 4]`` (normalised here) to rotation matrices."""
+    q = q / q.norm(dim=-1, keepdim=True)
+    return roma.unitquat_to_rotmat(roma.quat_wxyz_to_xyzw(q))
+
+
+def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices to rotation vectors ``axis·angle`` (radians), ``[..., 3]``."""
+    return roma.rotmat_to_rotvec(R)
+
+
+def axis_angle_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
+    """Rotation vectors ``axis·angle`` (radians) ``[..., 3]`` to rotation matrices."""
+    return roma.rotvec_to_rotmat(rotvec)
+
+
+def kabsch(
+    source: torch.Tensor,
+    target: torch.Tensor,
+    weights: torch.Tensor | None = None,
+    *,
+    center: bool = True,
+    precision: torch.dtype | None = torch.float64,
+    gradient_eps: float = 1e-5,
+) -> Alignment:
+    """Weighted Kabsch/Horn: the rotation and translation minimising ``Σ w_i ‖R s_i + t − t_i‖²``.
+
+    Args:
+        source: ``[..., M, 3]`` rows (points, or Vector Neuron features ``Q``).
+        target: ``[..., M, 3]`` rows matched to ``source`` row by row.
+        weights: optional ``[..., M]`` non-negative weights.
+        center: subtract the weighted centroids first (points); ``False`` for features, which are aligned
+            about the origin (the translation is then zero).
+        precision: dtype of the solve (float64 by default, also under float32 inputs); ``None`` keeps the input's.
+        gradient_eps: damping of the backward pass where singular values (pairwise sums) vanish, so that
+            gradients stay finite for ill-conditioned inputs.
+
+    The determinant correction makes the result a proper rotation (never a reflection). The function is
+    differentiable; use :func:`check_cloud_rank` or the returned singular values to detect rank < 2,
+    where the rotation is not unique.
+
+    >>> g = torch.Generator().manual_seed(0)
+    >>> P = torch.randn(10, 3, generator=g, dtype=torch.float64)
+    >>> R = uniform_rotation(1, generator=g)[0]
+    >>> est = kabsch(P, P @ R.T + 1.0)
+    >>> bool(rotation_error_deg(est.rotation, R) < 1e-9), est.translation.tolist()  # doctest: +ELLIPSIS
+    (True, [1.0..., 1.0..., 1.0...])
+    """
+    if source.shape != target.shape or source.shape[-1] != 3 or source.dim() < 2:
+        raise ValueError(f"kabsch expects matching [..., M, 3] inputs, got {tuple(source.shape)} and {tuple(target.shape)}")
+    out_dtype = source.dtype
+    if precision is not None:
+        source, target = source.to(precision), target.to(precision)
+    if weights is None:
+        w = torch.full(source.shape[:-1], 1.0 / source.shape[-2], dtype=source.dtype, device=source.device)
+    else:
+        if weights.shape != source.shape[:-1]:
+            raise ValueError(f"weights must be {tuple(source.shape[:-1])}, got {tuple(weights.shape)}")
+        w = weights.to(source.dtype)
+        w = w / w.sum(dim=-1, keepdim=True).clamp_min(torch.finfo(w.dtype).tiny)
+    w = w.unsqueeze(-1)  # [..., M, 1]
+    if center:
+        mu_s = (w * source).sum(dim=-2)  # [..., 3]
+        mu_t = (w * target).sum(dim=-2)
+        source, target = source - mu_s.unsqueeze(-2), target - mu_t.unsqueeze(-2)
+    cov = target.transpose(-1, -2) @ (w * source)  # [..., 3, 3] = Σ w t sᵀ, R = argmax tr(Rᵀ cov)
+    batch = cov.shape[:-2]
+    R = roma.special_procrustes(cov.reshape(-1, 3, 3), gradient_eps=gradient_eps, method="svd").reshape(*batch, 3, 3)
+    with torch.no_grad():
+        sv = torch.linalg.svdvals(cov)
+    if center:
+        t = mu_t - (R @ mu_s.unsqueeze(-1)).squeeze(-1)
+    else:
+        t = torch.zeros(*batch, 3, dtype=R.dtype, device=R.device)
+    return Alignment(R.to(out_dtype), t.to(out_dtype), sv.to(out_dtype))
+
+
+def cloud_singular_values(points: torch.Tensor) -> torch.Tensor:
+    """Singular values ``[..., 3]`` (descending) of a centred cloud ``[..., N, 3]``, divided by ``√N``."""
+    centred = points - points.mean(dim=-2, keepdim=True)
+    return torch.linalg.svdvals(centred.to(torch.float64)) / math.sqrt(points.shape[-2])
+
+
+def check_cloud_rank(points: torch.Tensor, *, rtol: float = 1e-6, name: str = "point cloud") -> None:
+    """Raise :class:`DegenerateInputError` if a cloud ``[N, 3]`` is coincident or collinear (rank < 2).
+
+    >>> check_cloud_rank(torch.tensor([[0.0, 0, 0], [1, 1, 1], [2, 2, 2]]))
+    Traceback (most recent call last):
+    ...
+    equivreg.errors.DegenerateInputError: point cloud: all points are collinear (rank 1): the rotation about that line is undetermined
+    """
+    s = cloud_singular_values(points)
+    scale = float(points.to(torch.float64).abs().max()) if points.numel() else 0.0
+    if float(s[0]) <= rtol * max(scale, 1e-300):
+        raise DegenerateInputError(f"{name}: all points coincide: no orientation can be estimated")
+    if float(s[1]) <= rtol * float(s[0]):
+        raise DegenerateInputError(
+            f"{name}: all points are collinear (rank 1): the rotation about that line is undetermined"
+        )

@@ -1,0 +1,25 @@
+"""Encoder presets, the registration model and its weights."""
+
+from .encoder import ENCODER_PRESETS, EncoderConfig, VNResnetPointnet
+from .model import (
+    DEFAULT_WEIGHTS,
+    EquivRegModel,
+    UntrainedModelWarning,
+    available_weights,
+    load_checkpoint,
+    load_model,
+    save_checkpoint,
+)
+
+__all__ = [
+    "ENCODER_PRESETS",
+    "EncoderConfig",
+    "VNResnetPointnet",
+    "DEFAULT_WEIGHTS",
+    "EquivRegModel",
+    "UntrainedModelWarning",
+    "available_weights",
+    "load_checkpoint",
+    "load_model",
+    "save_checkpoint",
+]

@@ -1,0 +1,157 @@
+"""The registration model (encode both clouds, align the features in closed form) and its checkpoints."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from ..errors import CheckpointError
+from ..geometry import Alignment, kabsch
+from .encoder import ENCODER_PRESETS, EncoderConfig, VNResnetPointnet
+
+__all__ = [
+    "EquivRegModel",
+    "UntrainedModelWarning",
+    "save_checkpoint",
+    "load_checkpoint",
+    "load_model",
+    "available_weights",
+    "WEIGHTS_DIR",
+    "DEFAULT_WEIGHTS",
+]
+
+CHECKPOINT_FORMAT = "equivreg-model"
+CHECKPOINT_VERSION = 1
+WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
+#: The model ``register`` and ``demo`` use when no weights are named. Until trained weights ship it
+#: is the seeded initialisation of the ``small`` preset.
+DEFAULT_WEIGHTS = "init:small"
+INIT_SEED = 0
+
+
+class UntrainedModelWarning(UserWarning):
+    """The model in use has not been trained: it is exact for rotated copies only."""
+
+
+class EquivRegModel(nn.Module):
+    """Encoder plus closed-form feature alignment.
+
+    ``encode(points [B, N, 3]) -> Q [B, C, 3]``; ``align(Q_src, Q_tgt)`` solves the orthogonal
+    Procrustes problem ``Q_tgt ≈ Q_src Rᵀ`` (Horn/Kabsch on the ``C`` feature rows, float64).
+    """
+
+    def __init__(self, encoder: EncoderConfig | None = None, *, name: str = "custom", trained: bool = False) -> None:
+        super().__init__()
+        self.encoder = VNResnetPointnet(encoder)
+        self.name = name
+        self.trained = trained
+
+    @property
+    def encoder_config(self) -> EncoderConfig:
+        return self.encoder.config
+
+    def encode(self, points: torch.Tensor) -> torch.Tensor:
+        return self.encoder(points)
+
+    @staticmethod
+    def align(q_source: torch.Tensor, q_target: torch.Tensor) -> Alignment:
+        """Rotation ``R`` with ``q_target ≈ q_source @ R.T``; its singular values measure conditioning."""
+        return kabsch(q_source, q_target, center=False)
+
+    def forward(self, source: torch.Tensor, target: torch.Tensor) -> Alignment:
+        return self.align(self.encode(source), self.encode(target))
+
+
+def save_checkpoint(model: EquivRegModel, path: str | os.PathLike[str], **extra: Any) -> None:
+    """Write ``model`` (config + weights + ``extra`` metadata) atomically: a crash leaves the old file."""
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "encoder": model.encoder_config.to_dict(),
+        "name": model.name,
+        "trained": model.trained,
+        "state_dict": model.state_dict(),
+        **extra,
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_checkpoint(path: str | os.PathLike[str]) -> EquivRegModel:
+    """Load a checkpoint written by :func:`save_checkpoint` (``weights_only``: it cannot run code)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such weights file")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for corrupt or foreign files
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})".splitlines()[0]) from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not an equivreg checkpoint")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {payload.get('version')} is not supported (expected {CHECKPOINT_VERSION})")
+    try:
+        model = EquivRegModel(
+            EncoderConfig.from_dict(payload["encoder"]), name=str(payload.get("name", path.stem)), trained=bool(payload.get("trained", True))
+        )
+        model.load_state_dict(payload["state_dict"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise CheckpointError(f"{path}: incompatible checkpoint ({exc})".splitlines()[0]) from None
+    return model.eval()
+
+
+def available_weights() -> list[str]:
+    """Names that :func:`load_model` accepts besides file paths."""
+    shipped = sorted(p.stem for p in WEIGHTS_DIR.glob("*.pt"))
+    return ["default", *shipped, *(f"init:{name}" for name in ENCODER_PRESETS)]
+
+
+def load_model(weights: str | os.PathLike[str] | None = None) -> EquivRegModel:
+    """A ready model in eval mode, by name or path.
+
+    * ``None`` / ``"default"``: the default model (:data:`DEFAULT_WEIGHTS`);
+    * a shipped name (a ``weights/<name>.pt`` file of the package);
+    * ``"init:<preset>"``: the deterministic seeded initialisation of an encoder preset
+      (``paper``, ``paper-c342``, ``small``, ``tiny``): untrained, exact for rotated copies only;
+    * a path to a checkpoint file.
+
+    Untrained models emit :class:`UntrainedModelWarning`.
+    """
+    name = DEFAULT_WEIGHTS if weights in (None, "default") else os.fspath(weights)
+    if name.startswith("init:"):
+        preset = name[len("init:") :]
+        if preset not in ENCODER_PRESETS:
+            raise CheckpointError(f"unknown preset {preset!r}: choose from {', '.join(ENCODER_PRESETS)}")
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(INIT_SEED)
+            model = EquivRegModel(ENCODER_PRESETS[preset], name=name, trained=False)
+    elif (WEIGHTS_DIR / f"{name}.pt").is_file():
+        model = load_checkpoint(WEIGHTS_DIR / f"{name}.pt")
+    elif Path(name).suffix or os.sep in name or Path(name).exists():
+        model = load_checkpoint(name)
+    else:
+        raise CheckpointError(f"unknown weights {name!r}: use a file path or one of {', '.join(available_weights())}")
+    if not model.trained:
+        warnings.warn(
+            f"model {model.name!r} is an untrained seeded initialisation: exact for rotated copies of the same "
+            "points only, not for noisy or resampled clouds (trained weights ship with a later release)",
+            UntrainedModelWarning,
+            stacklevel=2,
+        )
+    return model.eval()

@@ -1,0 +1,34 @@
+"""Vector Neuron layers, the edge-convolution input layer and equivariance test helpers.
+
+Feature layout: ``[B, C, 3, ...]`` (batch, channels, vector axis, points...).
+"""
+
+from ._edge import EdgeInit, ball_indices, knn_indices
+from ._layers import (
+    VNBatchNorm,
+    VNInvariant,
+    VNLeakyReLU,
+    VNLinear,
+    VNLinearLeakyReLU,
+    VNMaxPool,
+    VNMeanPool,
+    VNResnetBlock,
+)
+from ._testing import assert_equivariant, equivariance_error, rotate_vectors
+
+__all__ = [
+    "VNLinear",
+    "VNLeakyReLU",
+    "VNLinearLeakyReLU",
+    "VNBatchNorm",
+    "VNMaxPool",
+    "VNMeanPool",
+    "VNInvariant",
+    "VNResnetBlock",
+    "EdgeInit",
+    "knn_indices",
+    "ball_indices",
+    "assert_equivariant",
+    "equivariance_error",
+    "rotate_vectors",
+]

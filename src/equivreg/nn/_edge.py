@@ -1,0 +1,85 @@
+"""Neighbourhoods and the edge-convolution layer that lifts raw points to VN features."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ._layers import VNLinear
+
+__all__ = ["knn_indices", "ball_indices", "EdgeInit"]
+
+
+def _pairwise_sq_dist(points: torch.Tensor) -> torch.Tensor:
+    """``[B, N, 3] -> [B, N, N]`` squared distances (rotation invariant up to rounding)."""
+    return torch.cdist(points, points).square()
+
+
+def knn_indices(points: torch.Tensor, k: int) -> torch.Tensor:
+    """Indices ``[B, N, k]`` of each point's ``k`` nearest neighbours, the point itself excluded.
+
+    >>> p = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [3, 0, 0]]])
+    >>> knn_indices(p, 1).squeeze(-1).tolist()
+    [[1, 0, 1]]
+    """
+    with torch.no_grad():
+        d2 = _pairwise_sq_dist(points)
+        d2.diagonal(dim1=-2, dim2=-1).fill_(float("inf"))
+        return d2.topk(k, dim=-1, largest=False).indices
+
+
+def ball_indices(points: torch.Tensor, k: int, radius: float, generator: torch.Generator | None = None) -> torch.Tensor:
+    """``k`` neighbours drawn at random among the points within ``radius`` (self excluded), ``[B, N, k]``.
+
+    Where a ball holds fewer than ``k`` other points, the nearest points outside it fill the rest (the
+    supplement's ball sampling). The choice depends on distances only, so it is rotation invariant for a
+    fixed random state.
+    """
+    with torch.no_grad():
+        d2 = _pairwise_sq_dist(points)
+        r2 = radius * radius
+        # In-ball points get a random score in [0, r²), others keep d² (≥ r²): the k smallest scores
+        # are k random in-ball points, topped up by the nearest outside.
+        score = torch.where(d2 < r2, torch.rand(d2.shape, generator=generator, dtype=d2.dtype, device=d2.device) * r2, d2)
+        score.diagonal(dim1=-2, dim2=-1).fill_(float("inf"))
+        return score.topk(k, dim=-1, largest=False).indices
+
+
+class EdgeInit(nn.Module):
+    """The encoder's first layer: edge features ``[x_j − x_i, x_i, x_j × x_i]`` over ``k`` neighbours,
+    a ``VNLinear(3, out)`` and a mean over the neighbours: ``[B, N, 3] -> [B, out, 3, N]``.
+
+    The layer is linear in the edge features, so the mean over ``j`` is taken first:
+    ``mean_j [x_j − x_i, x_i, x_j × x_i] = [m_i − x_i, x_i, m_i × x_i]`` with ``m_i`` the neighbours'
+    centroid. That is the same result as the released code's ``[B, out, 3, N, k]`` tensor, pooled, at
+    ``1/k`` of the memory and matmul work.
+
+    Args:
+        out_channels: VN channels produced.
+        k: neighbours per point.
+        radius: ``None`` for kNN; otherwise ``k`` random neighbours in a ball of this radius.
+    """
+
+    def __init__(self, out_channels: int, k: int = 20, radius: float | None = None) -> None:
+        super().__init__()
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        self.k, self.radius = k, radius
+        self.linear = VNLinear(3, out_channels)
+
+    def neighbours(self, points: torch.Tensor) -> torch.Tensor:
+        """``[B, N, 3] -> [B, N, k]`` neighbour indices (kNN or ball)."""
+        if self.radius is None:
+            return knn_indices(points, self.k)
+        return ball_indices(points, self.k, self.radius)
+
+    def forward(self, points: torch.Tensor) -> torch.Tensor:
+        b, n, _ = points.shape
+        idx = self.neighbours(points)  # [B, N, k]
+        nbrs = points.gather(1, idx.reshape(b, n * self.k, 1).expand(b, n * self.k, 3))  # [B, N·k, 3]
+        m = nbrs.reshape(b, n, self.k, 3).mean(dim=2)  # [B, N, 3] neighbour centroid
+        feat = torch.stack([m - points, points, torch.cross(m, points, dim=-1)], dim=1)  # [B, 3, N, 3]
+        return self.linear(feat.transpose(2, 3))  # [B, out, 3, N]
+
+    def extra_repr(self) -> str:
+        return f"k={self.k}, radius={self.radius}"

@@ -1,0 +1,184 @@
+"""Vector Neuron layers (Deng et al. 2021) on features ``[B, C, 3, ...]``.
+
+A VN feature holds ``C`` channels, each a 3-vector; a rotation acts on the vector axis (dim 2) as
+``V ↦ V R``. Every layer here commutes with that action; the channel mixing never touches the
+vector axis.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+__all__ = [
+    "VNLinear",
+    "VNLeakyReLU",
+    "VNLinearLeakyReLU",
+    "VNBatchNorm",
+    "VNMaxPool",
+    "VNMeanPool",
+    "VNInvariant",
+    "VNResnetBlock",
+]
+
+EPS = 1e-6
+
+
+def _channel_matmul(weight: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``weight [O, C] · x [B, C, 3, ...] -> [B, O, 3, ...]`` as one batched matmul."""
+    b, c = x.shape[:2]
+    rest = x.shape[2:]
+    out = torch.matmul(weight, x.reshape(b, c, -1))  # [B, O, 3·...]
+    return out.reshape(b, weight.shape[0], *rest)
+
+
+def _init_weight(out_channels: int, in_channels: int) -> nn.Parameter:
+    # Same distribution as nn.Linear's default: U(-1/√in, 1/√in).
+    bound = 1.0 / math.sqrt(in_channels)
+    return nn.Parameter(torch.empty(out_channels, in_channels).uniform_(-bound, bound))
+
+
+class VNLinear(nn.Module):
+    """Channel mixing ``W V`` without bias: ``[B, C_in, 3, ...] -> [B, C_out, 3, ...]``."""
+
+    def __init__(self, in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        self.in_channels, self.out_channels = in_channels, out_channels
+        self.weight = _init_weight(out_channels, in_channels)  # [C_out, C_in]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return _channel_matmul(self.weight, x)
+
+    def extra_repr(self) -> str:
+        return f"{self.in_channels}, {self.out_channels}"
+
+
+def _vn_leaky_relu(p: torch.Tensor, d: torch.Tensor, negative_slope: float) -> torch.Tensor:
+    """Keep ``p`` where ``⟨p, d⟩ ≥ 0``; elsewhere remove (a fraction ``1 − slope`` of) its component along ``d``."""
+    dot = (p * d).sum(dim=2, keepdim=True)  # [B, C, 1, ...]
+    d_norm_sq = (d * d).sum(dim=2, keepdim=True)
+    coeff = torch.where(dot < 0, dot / (d_norm_sq + EPS), torch.zeros_like(dot))
+    return p - (1.0 - negative_slope) * coeff * d
+
+
+class VNLeakyReLU(nn.Module):
+    """VN leaky ReLU with a learned direction ``d = U V`` per channel (or one shared direction).
+
+    ``negative_slope=0`` is the VN-ReLU: the half-space ``⟨v, d⟩ < 0`` is projected onto the plane ⟂ d.
+    """
+
+    def __init__(self, channels: int, negative_slope: float = 0.2, share_nonlinearity: bool = False) -> None:
+        super().__init__()
+        self.negative_slope = float(negative_slope)
+        self.direction = _init_weight(1 if share_nonlinearity else channels, channels)  # [C or 1, C]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return _vn_leaky_relu(x, _channel_matmul(self.direction, x), self.negative_slope)
+
+    def extra_repr(self) -> str:
+        return f"{self.direction.shape[1]}, negative_slope={self.negative_slope}"
+
+
+class VNLinearLeakyReLU(nn.Module):
+    """``VNLinear`` then a VN leaky ReLU whose direction is predicted from the layer's input."""
+
+    def __init__(self, in_channels: int, out_channels: int, negative_slope: float = 0.2) -> None:
+        super().__init__()
+        self.linear = VNLinear(in_channels, out_channels)
+        self.direction = _init_weight(out_channels, in_channels)
+        self.negative_slope = float(negative_slope)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return _vn_leaky_relu(self.linear(x), _channel_matmul(self.direction, x), self.negative_slope)
+
+
+class VNBatchNorm(nn.Module):
+    """Batch norm of the vector norms, the directions kept: ``v ↦ v · BN(‖v‖) / ‖v‖``.
+
+    The norm is ``sqrt(‖v‖² + eps)``, so zero vectors stay zero and have finite gradients.
+    """
+
+    def __init__(self, channels: int, eps: float = EPS, momentum: float = 0.1) -> None:
+        super().__init__()
+        self.eps = eps
+        self.bn = nn.BatchNorm1d(channels, momentum=momentum)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        norm = ((x * x).sum(dim=2) + self.eps).sqrt()  # [B, C, ...]
+        b, c = norm.shape[:2]
+        norm_bn = self.bn(norm.reshape(b, c, -1)).reshape(norm.shape)
+        return x * (norm_bn / norm).unsqueeze(2)
+
+
+class VNMeanPool(nn.Module):
+    """Mean over the last (points) axis: ``[B, C, 3, N] -> [B, C, 3]`` (``keepdim`` keeps ``N=1``)."""
+
+    def forward(self, x: torch.Tensor, keepdim: bool = False) -> torch.Tensor:
+        return x.mean(dim=-1, keepdim=keepdim)
+
+
+class VNMaxPool(nn.Module):
+    """Per channel, the point whose vector projects furthest on a learned direction ``d = U V``.
+
+    ``[B, C, 3, N] -> [B, C, 3]``: an equivariant max, since ``⟨v R, d R⟩ = ⟨v, d⟩``.
+    """
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.direction = _init_weight(channels, channels)
+
+    def forward(self, x: torch.Tensor, keepdim: bool = False) -> torch.Tensor:
+        d = _channel_matmul(self.direction, x)
+        score = (x * d).sum(dim=2)  # [B, C, N]
+        idx = score.argmax(dim=-1)  # [B, C]
+        b, c = idx.shape
+        out = x.gather(-1, idx.reshape(b, c, 1, 1).expand(b, c, 3, 1))  # [B, C, 3, 1]
+        return out if keepdim else out.squeeze(-1)
+
+
+class VNInvariant(nn.Module):
+    """The VN invariant layer: project ``V`` on an equivariant frame predicted from ``V`` itself.
+
+    Returns ``(invariant [B, C, 3, ...], frame [B, 3, 3, ...])``; the frame's rows rotate with the input,
+    so ``V · frameᵀ`` does not. With ``orthonormal=True`` (default) the frame is Gram–Schmidt of two
+    predicted vectors and their cross product.
+    """
+
+    def __init__(self, channels: int, orthonormal: bool = True, negative_slope: float = 0.2) -> None:
+        super().__init__()
+        c2, c4 = max(channels // 2, 1), max(channels // 4, 1)
+        self.orthonormal = orthonormal
+        self.vn1 = VNLinearLeakyReLU(channels, c2, negative_slope)
+        self.vn2 = VNLinearLeakyReLU(c2, c4, negative_slope)
+        self.to_frame = VNLinear(c4, 2 if orthonormal else 3)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        z = self.to_frame(self.vn2(self.vn1(x)))  # [B, 2|3, 3, ...]
+        if self.orthonormal:
+            u1 = z[:, 0] / (z[:, 0].norm(dim=1, keepdim=True) + EPS)  # [B, 3, ...]
+            v2 = z[:, 1] - (z[:, 1] * u1).sum(dim=1, keepdim=True) * u1
+            u2 = v2 / (v2.norm(dim=1, keepdim=True) + EPS)
+            u3 = torch.cross(u1, u2, dim=1)
+            z = torch.stack([u1, u2, u3], dim=1)  # [B, 3 (frame rows), 3, ...]
+        invariant = torch.einsum("bci...,bki...->bck...", x, z)
+        return invariant, z
+
+
+class VNResnetBlock(nn.Module):
+    """OccNet's ResnetBlockFC in VN form: ``x + fc1(relu(fc0(relu(x))))`` (linear shortcut if widths differ)."""
+
+    def __init__(self, size_in: int, size_out: int | None = None, negative_slope: float = 0.0) -> None:
+        super().__init__()
+        size_out = size_in if size_out is None else size_out
+        size_h = min(size_in, size_out)
+        self.actvn_0 = VNLeakyReLU(size_in, negative_slope)
+        self.fc_0 = VNLinear(size_in, size_h)
+        self.actvn_1 = VNLeakyReLU(size_h, negative_slope)
+        self.fc_1 = VNLinear(size_h, size_out)
+        self.shortcut = VNLinear(size_in, size_out) if size_in != size_out else None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        dx = self.fc_1(self.actvn_1(self.fc_0(self.actvn_0(x))))
+        return dx + (x if self.shortcut is None else self.shortcut(x))

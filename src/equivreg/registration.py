@@ -1,0 +1,269 @@
+"""``register``: the public registration path (inputs → validated clouds → encoder → Horn → result)."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, Union
+
+import numpy as np
+import torch
+
+from .data.sampling import farthest_point_sample, random_sample
+from .errors import InputError
+from .geometry import check_cloud_rank, matrix_to_quaternion
+from .io import read_points
+from .models import EquivRegModel, load_model
+
+__all__ = ["CloudLike", "RegistrationResult", "register", "register_many", "as_points", "normalize_cloud"]
+
+#: Anything ``register`` accepts as a cloud: a path, an ``[N, 3]`` array or tensor, an Open3D PointCloud.
+CloudLike = Union[str, "os.PathLike[str]", np.ndarray, torch.Tensor, Any]
+
+#: Clouds are scaled so that their RMS distance to the centroid is this (the training frame).
+CANONICAL_RMS_RADIUS = 0.5
+
+
+@dataclass(frozen=True)
+class RegistrationResult:
+    """The rigid transform that aligns ``source`` onto ``target``: ``target ≈ source @ rotation.T + translation``.
+
+    Attributes:
+        rotation: ``[3, 3]`` rotation ``R`` (column-vector form: ``target ≈ R·source + t``).
+        translation: ``[3]``, the centroids' offset after rotation (the method itself is rotation-only;
+            for fully overlapping clouds this completes SE(3)).
+        singular_values: ``[3]`` singular values of the feature cross-covariance, descending.
+        confidence: ``(s₂ + s₃) / (2 s₁)`` in ``[0, 1]``: near 0 when the features are (close to) rank 1,
+            i.e. the shape is symmetric or the features degenerate, and the rotation is ill-determined.
+        residual: ``‖Q_t − Q_s Rᵀ‖ / ‖Q_t‖``, how well the two feature sets agree after alignment.
+        seconds: wall time per pair (for a batch: the batch's time divided by its pairs).
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    singular_values: np.ndarray
+    confidence: float
+    residual: float
+    seconds: float
+    source: str | None = None
+    target: str | None = None
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def transform(self) -> np.ndarray:
+        """``[4, 4]`` homogeneous transform mapping source to target."""
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.rotation, self.translation
+        return T
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        """``(w, x, y, z)`` unit quaternion of :attr:`rotation`, ``w >= 0``."""
+        return matrix_to_quaternion(torch.from_numpy(self.rotation)).numpy()
+
+    @property
+    def angle_deg(self) -> float:
+        """Magnitude of the rotation in degrees."""
+        return float(np.degrees(2.0 * np.arctan2(np.linalg.norm(self.quaternion[1:]), abs(self.quaternion[0]))))
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Map source-frame points ``[N, 3]`` into the target frame."""
+        return np.asarray(points, dtype=np.float64) @ self.rotation.T + self.translation
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (the CLI's ``--json`` record)."""
+        return {
+            "source": self.source,
+            "target": self.target,
+            "rotation": self.rotation.tolist(),
+            "translation": self.translation.tolist(),
+            "quaternion": self.quaternion.tolist(),
+            "confidence": self.confidence,
+            "residual": self.residual,
+            "singular_values": self.singular_values.tolist(),
+            "seconds": self.seconds,
+        }
+
+
+def _describe(cloud: CloudLike, default: str) -> str:
+    return os.fspath(cloud) if isinstance(cloud, (str, os.PathLike)) else default
+
+
+def as_points(cloud: CloudLike, name: str, *, min_points: int = 1, seed: int = 0) -> np.ndarray:
+    """Validate and convert any :data:`CloudLike` to ``[N, 3]`` float64.
+
+    Raises :class:`~equivreg.errors.InputError` naming ``name`` for a wrong shape, NaN/Inf, fewer than
+    ``min_points`` points, or collinear/coincident points.
+    """
+    if isinstance(cloud, (str, os.PathLike)):
+        pts = read_points(cloud, seed=seed)
+    elif isinstance(cloud, torch.Tensor):
+        pts = cloud.detach().to("cpu", torch.float64).numpy()
+    elif type(cloud).__module__.startswith("open3d") and hasattr(cloud, "points"):
+        pts = np.asarray(cloud.points, dtype=np.float64)
+    else:
+        try:
+            pts = np.asarray(cloud, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(f"{name}: cannot use a {type(cloud).__name__} as a point cloud") from None
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"{name}: expected points of shape [N, 3], got {list(pts.shape)}")
+    bad = ~np.isfinite(pts).all(axis=1)
+    if bad.any():
+        raise InputError(f"{name}: {int(bad.sum())} of {len(pts)} points contain NaN or Inf")
+    if len(pts) < min_points:
+        raise InputError(f"{name}: {len(pts)} points; the encoder needs at least {min_points} (its neighbours k + 1)")
+    check_cloud_rank(torch.from_numpy(pts), name=name)
+    return pts
+
+
+def normalize_cloud(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Centre a cloud on its centroid and scale it to RMS radius 0.5: ``(normalised, centroid, scale)``."""
+    centroid = points.mean(axis=0)
+    centred = points - centroid
+    scale = float(np.sqrt((centred**2).sum(axis=1).mean())) / CANONICAL_RMS_RADIUS
+    return centred / scale, centroid, scale
+
+
+def _subsample(points: np.ndarray, n: int | None, sampling: str, rng: np.random.Generator) -> np.ndarray:
+    if n is None:
+        return points
+    if sampling == "fps":
+        return farthest_point_sample(points, n)
+    if sampling == "random":
+        return random_sample(points, n, rng)
+    raise InputError(f"sampling must be 'fps' or 'random', got {sampling!r}")
+
+
+def register_many(
+    pairs: Sequence[tuple[CloudLike, CloudLike]],
+    *,
+    model: EquivRegModel | str | os.PathLike[str] | None = None,
+    points: int | None = 1024,
+    sampling: Literal["fps", "random"] = "fps",
+    precision: Literal["auto", "float32", "float64"] = "auto",
+    batch_size: int = 8,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    names: Sequence[tuple[str, str]] | None = None,
+) -> list[RegistrationResult]:
+    """Register many ``(source, target)`` pairs, encoding clouds in batches; results in input order.
+
+    Args:
+        pairs: ``(source, target)`` clouds (paths, arrays, tensors, Open3D clouds).
+        model: an :class:`~equivreg.models.EquivRegModel`, a weights name or a checkpoint path
+            (``None``: the default model).
+        points: clouds with more points are subsampled to this many (``None``: use every point).
+        sampling: ``"fps"`` (farthest-point; orientation-independent, so rotated copies stay exact) or
+            ``"random"`` (seeded).
+        precision: dtype of the encoder; ``"auto"``: float32 for trained models, float64 for untrained
+            ones, whose only use is exact registration of rotated copies (their mean-pooled features
+            cancel to ~1e-4 of the per-point values, so float32 would cost them ~1e-3°). The alignment
+            always runs in float64. The model is moved to ``device`` and this dtype in place.
+        batch_size: clouds per forward pass (on CPU larger batches bring no speed, only memory).
+        seed: seeds random subsampling, mesh surface sampling and ball neighbourhoods.
+        device: where the encoder runs.
+        names: ``(source, target)`` labels for messages and results (default: the paths, or
+            ``source``/``target``).
+    """
+    if not isinstance(model, EquivRegModel):
+        model = load_model(model)
+    if points is not None and points < 1:
+        raise InputError(f"points must be positive, got {points}")
+    if precision == "auto":
+        precision = "float32" if model.trained else "float64"
+    dtype = {"float32": torch.float32, "float64": torch.float64}.get(precision)
+    if dtype is None:
+        raise InputError(f"precision must be 'auto', 'float32' or 'float64', got {precision!r}")
+    model = model.to(device=device, dtype=dtype).eval()
+    min_points = model.encoder_config.k + 1
+    rng = np.random.default_rng(seed)
+    start = time.perf_counter()
+
+    # Each distinct input (same path or same object) is read, sampled and encoded once, so
+    # registering many scans against one model cloud costs one encoding of it.
+    clouds: list[np.ndarray] = []  # normalised, subsampled
+    centroids: list[np.ndarray] = []  # of every point: the translation's best estimate
+    slots: dict[object, int] = {}
+    pair_slots: list[tuple[int, int]] = []
+    labels: list[tuple[str, str]] = []
+    for i, (src, tgt) in enumerate(pairs):
+        ends, pair_labels = [], []
+        for cloud, role in ((src, "source"), (tgt, "target")):
+            default = f"{role} #{i}" if len(pairs) > 1 else role
+            name = names[i][role == "target"] if names is not None else _describe(cloud, default)
+            key = os.fspath(cloud) if isinstance(cloud, (str, os.PathLike)) else id(cloud)
+            if key not in slots:
+                pts = as_points(cloud, name, min_points=min_points, seed=seed)
+                slots[key] = len(clouds)
+                centroids.append(pts.mean(axis=0))
+                clouds.append(normalize_cloud(_subsample(pts, points, sampling, rng))[0])
+            ends.append(slots[key])
+            pair_labels.append(name)
+        pair_slots.append((ends[0], ends[1]))
+        labels.append((pair_labels[0], pair_labels[1]))
+    if not clouds:
+        return []
+
+    # Encode, one forward per group of equal point counts.
+    features: list[torch.Tensor | None] = [None] * len(clouds)
+    by_size: dict[int, list[int]] = defaultdict(list)
+    for idx, c in enumerate(clouds):
+        by_size[len(c)].append(idx)
+    with torch.no_grad(), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        for idxs in by_size.values():
+            for j in range(0, len(idxs), batch_size):
+                chunk = idxs[j : j + batch_size]
+                batch = torch.from_numpy(np.stack([clouds[k] for k in chunk])).to(device=device, dtype=dtype)
+                q = model.encode(batch).to("cpu", torch.float64)  # [b, C, 3]
+                for k, qk in zip(chunk, q):
+                    features[k] = qk
+        q_src = torch.stack([features[a] for a, _ in pair_slots])  # [P, C, 3]
+        q_tgt = torch.stack([features[b] for _, b in pair_slots])
+        alignment = model.align(q_src, q_tgt)
+        resid = (q_tgt - q_src @ alignment.rotation.transpose(-1, -2)).norm(dim=(-1, -2)) / q_tgt.norm(dim=(-1, -2)).clamp_min(1e-300)
+    seconds = (time.perf_counter() - start) / len(pairs)
+
+    results = []
+    for i, (a, b) in enumerate(pair_slots):
+        R = alignment.rotation[i].numpy()
+        c_src, c_tgt = centroids[a], centroids[b]
+        s = alignment.singular_values[i].numpy()
+        confidence = float((s[1] + s[2]) / (2.0 * s[0])) if s[0] > 0 else 0.0
+        results.append(
+            RegistrationResult(
+                rotation=R,
+                translation=c_tgt - R @ c_src,
+                singular_values=s,
+                confidence=confidence,
+                residual=float(resid[i]),
+                seconds=seconds,
+                source=labels[i][0],
+                target=labels[i][1],
+                diagnostics={"model": model.name, "points": [len(clouds[a]), len(clouds[b])]},
+            )
+        )
+    return results
+
+
+def register(source: CloudLike, target: CloudLike, **kwargs: Any) -> RegistrationResult:
+    """Estimate the rotation (and centroid translation) that aligns ``source`` onto ``target``.
+
+    ``target ≈ source @ result.rotation.T + result.translation``. Keyword arguments are those of
+    :func:`register_many`.
+
+    >>> import numpy as np, warnings
+    >>> from equivreg.geometry import random_rotation
+    >>> P = np.random.default_rng(0).normal(size=(500, 3)) * [1.0, 0.6, 0.3]
+    >>> R = random_rotation(1, 180.0, generator=torch.Generator().manual_seed(1))[0].numpy()
+    >>> with warnings.catch_warnings():
+    ...     warnings.simplefilter("ignore")
+    ...     res = register(P, P @ R.T + [1.0, 2.0, 3.0], model="init:tiny")
+    >>> bool(np.abs(res.rotation - R).max() < 1e-4), bool(np.allclose(res.translation, [1, 2, 3], atol=1e-4))
+    (True, True)
+    """
+    return register_many([(source, target)], **kwargs)[0]
