@@ -3,9 +3,12 @@
 SO(3)-equivariant Vector Neuron features of each cloud are aligned in closed form (Horn/Kabsch),
 so the error does not depend on how far apart the clouds start (Zhu, Ghaffari & Peng, CoRL 2021).
 
->>> import equivreg
->>> sorted(equivreg.__all__)[:3]
-['CloudLike', 'DegenerateInputError', 'EquivRegModel']
+Typical use::
+
+    import equivreg
+    result = equivreg.register("source.ply", "target.ply")  # paths, arrays, tensors, Open3D clouds
+    result.rotation, result.translation  # target ≈ source @ rotation.T + translation
+    result.confidence  # low for symmetric shapes: the rotation is then not unique
 """
 
 from .errors import CheckpointError, DegenerateInputError, EquivregError, InputError

@@ -2,8 +2,8 @@
 
 Point files: PLY (vertex-only), PCD, XYZ/TXT/CSV/PTS (first three columns), NPY/NPZ (``[N, ≥3]``).
 Meshes: OFF, OBJ, STL, GLB/GLTF and PLY with faces, sampled uniformly on their surface.
-trimesh reads PLY and meshes (one call tells a mesh from a cloud), Open3D reads PCD; both are
-imported lazily so that ``import equivreg`` stays fast.
+trimesh reads PLY and meshes (one call tells a mesh from a cloud), Open3D reads PCD and writes
+PLY; both are imported lazily so that ``import equivreg`` stays fast.
 """
 
 from __future__ import annotations
@@ -148,8 +148,12 @@ def read_points(path: str | os.PathLike[str], *, mesh_samples: int = DEFAULT_MES
 
 
 def write_ply(path: str | os.PathLike[str], points: np.ndarray) -> None:
-    """Write ``points [N, 3]`` as a binary PLY point cloud (via trimesh)."""
-    import trimesh
+    """Write ``points [N, 3]`` as a binary PLY point cloud in double precision (via Open3D).
+
+    Double precision matters: a float32 copy of a cloud differs from it by rounding, which is
+    enough to change which points farthest-point subsampling picks.
+    """
+    import open3d as o3d
 
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
@@ -157,7 +161,7 @@ def write_ply(path: str | os.PathLike[str], points: np.ndarray) -> None:
     path = Path(path)
     if not path.parent.exists():
         raise InputError(f"{path}: folder {path.parent} does not exist")
-    try:
-        trimesh.PointCloud(pts).export(path, file_type="ply")
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    if not o3d.io.write_point_cloud(str(path), cloud, write_ascii=False):
+        raise InputError(f"{path}: cannot write the file")

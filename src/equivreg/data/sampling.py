@@ -7,20 +7,48 @@ import numpy as np
 __all__ = ["farthest_point_sample", "random_sample"]
 
 
-def farthest_point_sample(points: np.ndarray, n: int) -> np.ndarray:
-    """``n`` points of ``[N, 3]`` by farthest-point sampling (Open3D), ``[n, 3]``.
+def _argmax_lexicographic(keys: list[np.ndarray], rtol: float) -> int:
+    """Index maximising ``keys[0]``, ties (within ``rtol``) broken by ``keys[1]``, then ``keys[2]``..."""
+    cand = None
+    for key in keys:
+        k = key if cand is None else np.where(cand, key, -np.inf)
+        top = k.max()
+        within = k >= top - rtol * abs(top)
+        cand = within if cand is None else cand & within
+        if np.count_nonzero(cand) == 1:
+            break
+    return int(np.flatnonzero(cand)[0])
 
-    The first point is the one farthest from the centroid, so the selected *set* does not depend on
-    the cloud's orientation or point order: rotated, permuted copies subsample to rotated copies.
-    Clouds with at most ``n`` points are returned unchanged.
+
+def farthest_point_sample(points: np.ndarray, n: int, *, rtol: float = 1e-9) -> np.ndarray:
+    """``n`` of the ``[N, 3]`` points by farthest-point sampling, ``[n, 3]`` (unchanged if ``N <= n``).
+
+    The selection is independent of the cloud's orientation and point order, so rotated, permuted
+    copies subsample to rotated copies of one subset. Plain FPS (e.g. Open3D's) breaks ties by point
+    index, and quantised real data (ModelNet's 6-decimal files) is full of exact ties: here a choice
+    within ``rtol`` of the best is a tie, broken by rotation-invariant keys (the Mahalanobis then the
+    Euclidean distance to the centroid). Only exact symmetries of the cloud remain ambiguous.
+
+    >>> P = np.random.default_rng(0).normal(size=(500, 3))
+    >>> R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    >>> a, b = farthest_point_sample(P, 64), farthest_point_sample(P[::-1] @ R.T, 64)
+    >>> bool(np.allclose(np.sort(a @ R.T, axis=0), np.sort(b, axis=0)))
+    True
     """
     if len(points) <= n:
         return points
-    import open3d as o3d
-
-    start = int(np.argmax(((points - points.mean(axis=0)) ** 2).sum(axis=1)))
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
-    return np.asarray(cloud.farthest_point_down_sample(n, start_index=start).points)
+    centred = points - points.mean(axis=0)
+    r2 = (centred**2).sum(axis=1)  # [N]
+    maha = ((centred @ np.linalg.pinv(centred.T @ centred / len(points))) * centred).sum(axis=1)  # [N]
+    first = _argmax_lexicographic([r2, maha], rtol)
+    chosen = np.empty(n, dtype=np.int64)
+    chosen[0] = first
+    d2 = ((centred - centred[first]) ** 2).sum(axis=1)  # squared distance to the chosen set
+    for i in range(1, n):
+        nxt = _argmax_lexicographic([d2, maha, r2], rtol)
+        chosen[i] = nxt
+        np.minimum(d2, ((centred - centred[nxt]) ** 2).sum(axis=1), out=d2)
+    return points[chosen]
 
 
 def random_sample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -15,17 +15,36 @@ def _pairwise_sq_dist(points: torch.Tensor) -> torch.Tensor:
     return torch.cdist(points, points).square()
 
 
+#: Extra nearest candidates examined for ties at the k-th neighbour (a square grid ties 8 at once).
+_TIE_CANDIDATES = 16
+
+
 def knn_indices(points: torch.Tensor, k: int) -> torch.Tensor:
     """Indices ``[B, N, k]`` of each point's ``k`` nearest neighbours, the point itself excluded.
+
+    Distances equal to within rounding (``1e-9`` of the cloud's mean squared radius in float64,
+    ``1e-5`` in float32) count as ties and are broken by the candidates' distance to the centroid,
+    not by their index: quantised real data (e.g. ModelNet's 6-decimal coordinates) is full of
+    exact ties, and index order would make the neighbourhoods depend on point order and rotation.
 
     >>> p = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [3, 0, 0]]])
     >>> knn_indices(p, 1).squeeze(-1).tolist()
     [[1, 0, 1]]
     """
     with torch.no_grad():
+        n = points.shape[1]
         d2 = _pairwise_sq_dist(points)
         d2.diagonal(dim1=-2, dim2=-1).fill_(float("inf"))
-        return d2.topk(k, dim=-1, largest=False).indices
+        d2c, idx = d2.topk(min(k + _TIE_CANDIDATES, n - 1), dim=-1, largest=False)  # [B, N, K'] ascending
+        centred = points - points.mean(dim=1, keepdim=True)
+        r2 = (centred * centred).sum(dim=-1)  # [B, N] rotation- and order-invariant tie key
+        tol = 1e-9 if points.dtype == torch.float64 else 1e-5
+        quantum = tol * r2.mean(dim=1).clamp_min(torch.finfo(points.dtype).tiny)  # [B]
+        bins = torch.floor(d2c / quantum.view(-1, 1, 1))
+        key = r2.gather(1, idx.flatten(1)).view_as(idx)
+        order = key.argsort(dim=-1, stable=True)  # secondary key first...
+        order = order.gather(-1, bins.gather(-1, order).argsort(dim=-1, stable=True))  # ...then stable by distance
+        return idx.gather(-1, order[..., :k])
 
 
 def ball_indices(points: torch.Tensor, k: int, radius: float, generator: torch.Generator | None = None) -> torch.Tensor:

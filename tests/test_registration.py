@@ -1,0 +1,150 @@
+import numpy as np
+import pytest
+import torch
+
+import equivreg
+from equivreg import InputError, RegistrationResult, register, register_many
+from equivreg.data import procedural_points
+from equivreg.demo import DEMO_ANGLES
+from equivreg.geometry import matrix_to_quaternion, random_rotation, rotation_error_deg
+
+from .conftest import asymmetric_cloud
+
+TINY = "init:tiny"
+
+
+def rotated_copy(pts, max_angle, seed):
+    R = random_rotation(1, float(max_angle), generator=torch.Generator().manual_seed(seed))[0].numpy()
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(-2, 2, size=3)
+    return (pts @ R.T + t)[rng.permutation(len(pts))], R, t
+
+
+def err_deg(R_est, R):
+    return float(rotation_error_deg(torch.as_tensor(R_est), torch.as_tensor(R)))
+
+
+def test_rotated_copies_register_exactly_at_every_angle():
+    """The default (untrained, seeded) model: mean error <= 0.001° at every max angle, translations to 1e-4."""
+    shapes = [procedural_points(f, seed=s, n=1024) for s, f in enumerate(["blob", "superellipsoid", "rounded-box"])]
+    pairs, truth = [], []
+    for angle in DEMO_ANGLES:
+        for i, P in enumerate(shapes):
+            Q, R, t = rotated_copy(P, angle, seed=100 * angle + i)
+            pairs.append((P, Q))
+            truth.append((angle, R, t))
+    results = register_many(pairs)
+    for angle in DEMO_ANGLES:
+        errs = [err_deg(r.rotation, R) for r, (a, R, _) in zip(results, truth) if a == angle]
+        assert np.mean(errs) <= 1e-3, (angle, errs)
+    assert max(np.abs(r.translation - t).max() for r, (_, _, t) in zip(results, truth)) <= 1e-4
+
+
+def test_float32_encoder_is_accurate_for_rotated_copies():
+    P = procedural_points("blob", seed=4, n=1024)
+    Q, R, _ = rotated_copy(P, 180, seed=5)
+    assert err_deg(register(P, Q, model=TINY, precision="float32").rotation, R) < 0.01
+
+
+def test_subsampling_keeps_rotated_copies_exact():
+    P = asymmetric_cloud(3000, seed=1)
+    Q, R, t = rotated_copy(P, 180, seed=2)
+    res = register(P, Q, model=TINY, points=512)
+    assert res.diagnostics["points"] == [512, 512]
+    assert err_deg(res.rotation, R) < 1e-6
+    assert np.abs(res.translation - t).max() < 1e-9  # centroids of every point, not of the subsample
+    rand = register(P, Q, model=TINY, points=512, sampling="random")  # random subsets differ: not exact
+    assert err_deg(rand.rotation, R) > 1e-3
+
+
+def test_result_object():
+    P = asymmetric_cloud(400)
+    Q, R, t = rotated_copy(P, 120, seed=3)
+    res = register(P, Q, model=TINY)
+    assert isinstance(res, RegistrationResult)
+    assert res.transform.shape == (4, 4) and np.allclose(res.transform[3], [0, 0, 0, 1])
+    assert np.allclose(res.apply(P), P @ R.T + t, atol=1e-6)
+    assert np.allclose(res.quaternion, matrix_to_quaternion(torch.from_numpy(R)).numpy(), atol=1e-6)
+    assert res.angle_deg == pytest.approx(err_deg(R, np.eye(3)), abs=1e-5)
+    d = res.to_dict()
+    assert set(d) >= {"source", "target", "rotation", "translation", "quaternion", "confidence", "seconds"}
+    assert d["source"] == "source" and d["target"] == "target"
+    assert 0.0 < res.confidence <= 1.0 and res.residual < 1e-8 and res.seconds > 0
+
+
+def test_accepts_numpy_torch_open3d_and_paths(tmp_path):
+    import open3d as o3d
+
+    P = asymmetric_cloud(300)
+    Q, R, _ = rotated_copy(P, 90, seed=4)
+    np.save(tmp_path / "p.npy", P)
+    variants = [
+        (P, Q),
+        (torch.from_numpy(P).float(), torch.from_numpy(Q)),
+        (o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P)), Q),
+        (tmp_path / "p.npy", Q),
+        (str(tmp_path / "p.npy"), Q.tolist()),
+    ]
+    for src, tgt in variants:
+        assert err_deg(register(src, tgt, model=TINY).rotation, R) < 1e-4
+    assert register(tmp_path / "p.npy", Q, model=TINY).source == str(tmp_path / "p.npy")
+
+
+def test_batched_equals_one_by_one_and_keeps_order():
+    P1, P2 = asymmetric_cloud(300, seed=1), asymmetric_cloud(250, seed=2)
+    Q1, R1, _ = rotated_copy(P1, 60, seed=5)
+    Q2, R2, _ = rotated_copy(P2, 170, seed=6)
+    batch = register_many([(P1, Q1), (P2, Q2), (P1, Q1)], model=TINY, batch_size=2)
+    assert len(batch) == 3
+    for res, R, single in zip(batch, [R1, R2, R1], [register(P1, Q1, model=TINY), register(P2, Q2, model=TINY), None]):
+        assert err_deg(res.rotation, R) < 1e-6
+        if single is not None:
+            assert np.allclose(res.rotation, single.rotation, atol=1e-10)
+    assert batch[0].source == "source #0" and batch[1].target == "target #1"
+    assert register_many([], model=TINY) == []
+
+
+def test_symmetric_shapes_get_low_confidence():
+    # 64-fold rotational symmetry about z: equivariant features must lie on the axis (rank 1)
+    ang = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    ring = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1)
+    prism = np.concatenate([ring * r + [0, 0, z] for r, z in [(1.0, -0.5), (0.7, 0.0), (0.4, 0.6)]])
+    Q, _, _ = rotated_copy(prism, 180, seed=7)
+    symmetric = register(prism, Q, model=TINY, points=None)
+    P = asymmetric_cloud(192)
+    asym = register(P, rotated_copy(P, 180, seed=8)[0], model=TINY)
+    assert symmetric.confidence < 1e-3 < 0.05 < asym.confidence
+
+
+@pytest.mark.parametrize(
+    "cloud,match",
+    [
+        (np.zeros((100, 2)), r"expected points of shape \[N, 3\]"),
+        (np.zeros((4, 100, 3)), r"expected points of shape \[N, 3\]"),
+        (np.r_[asymmetric_cloud(50), [[np.nan, 0, 0]]], "1 of 51 points contain NaN or Inf"),
+        (np.r_[asymmetric_cloud(50), [[np.inf, 0, 0]]], "NaN or Inf"),
+        (asymmetric_cloud(20), "20 points; the encoder needs at least 21"),
+        (np.outer(np.arange(50.0), [1, 2, 3]), "collinear"),
+        (np.ones((50, 3)), "coincide"),
+        ("not-a-file.ply", "no such file"),
+        (object(), "cannot use a object as a point cloud"),
+    ],
+)
+def test_bad_input_raises_input_error(cloud, match):
+    with pytest.raises(InputError, match=match):
+        register(cloud, asymmetric_cloud(100), model=TINY)
+
+
+def test_bad_options():
+    P = asymmetric_cloud(100)
+    with pytest.raises(InputError, match="sampling"):
+        register(P, P, model=TINY, sampling="grid", points=50)
+    with pytest.raises(InputError, match="precision"):
+        register(P, P, model=TINY, precision="float16")
+    with pytest.raises(InputError, match="points must be positive"):
+        register(P, P, model=TINY, points=0)
+
+
+def test_public_api_surface():
+    for name in equivreg.__all__:
+        assert hasattr(equivreg, name)
