@@ -191,7 +191,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _tune_allocator() -> None:
+def tune_allocator() -> None:
     """Keep glibc from returning big tensor buffers to the OS after every op (mmap churn dominated
     CPU time here: 190 -> 98 ms per cloud in batches of 32). Process-wide, so only the CLI does it."""
     try:
@@ -206,7 +206,7 @@ def _tune_allocator() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    _tune_allocator()
+    tune_allocator()
     warnings.showwarning = _showwarning
     warnings.simplefilter("once", UntrainedModelWarning)
     try:

@@ -10,9 +10,28 @@ from ._layers import VNLinear
 __all__ = ["knn_indices", "ball_indices", "EdgeInit"]
 
 
-def _pairwise_sq_dist(points: torch.Tensor) -> torch.Tensor:
-    """``[B, N, 3] -> [B, N, N]`` squared distances (rotation invariant up to rounding)."""
-    return torch.cdist(points, points).square()
+#: Largest distance block materialised at once (elements): bounds memory for big clouds.
+_BLOCK = 1 << 25
+
+
+def _nearest(points: torch.Tensor, m: int, score=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``m`` smallest of ``score(d2)`` per point, self excluded: ``(values, indices)`` ``[B, N, m]``.
+
+    Squared distances are computed in row blocks of at most :data:`_BLOCK` elements.
+    """
+    b, n, _ = points.shape
+    rows = max(1, _BLOCK // max(1, b * n))
+    vals, idxs = [], []
+    for start in range(0, n, rows):
+        stop = min(n, start + rows)
+        d2 = torch.cdist(points[:, start:stop], points).square()  # [B, rows, N]
+        if score is not None:
+            d2 = score(d2)
+        d2[:, torch.arange(stop - start), torch.arange(start, stop)] = float("inf")
+        v, i = d2.topk(m, dim=-1, largest=False)
+        vals.append(v)
+        idxs.append(i)
+    return torch.cat(vals, dim=1), torch.cat(idxs, dim=1)
 
 
 #: Extra nearest candidates examined for ties at the k-th neighbour (a square grid ties 8 at once).
@@ -32,10 +51,7 @@ def knn_indices(points: torch.Tensor, k: int) -> torch.Tensor:
     [[1, 0, 1]]
     """
     with torch.no_grad():
-        n = points.shape[1]
-        d2 = _pairwise_sq_dist(points)
-        d2.diagonal(dim1=-2, dim2=-1).fill_(float("inf"))
-        d2c, idx = d2.topk(min(k + _TIE_CANDIDATES, n - 1), dim=-1, largest=False)  # [B, N, K'] ascending
+        d2c, idx = _nearest(points, min(k + _TIE_CANDIDATES, points.shape[1] - 1))  # [B, N, K'] ascending
         centred = points - points.mean(dim=1, keepdim=True)
         r2 = (centred * centred).sum(dim=-1)  # [B, N] rotation- and order-invariant tie key
         tol = 1e-9 if points.dtype == torch.float64 else 1e-5
@@ -51,17 +67,19 @@ def ball_indices(points: torch.Tensor, k: int, radius: float, generator: torch.G
     """``k`` neighbours drawn at random among the points within ``radius`` (self excluded), ``[B, N, k]``.
 
     Where a ball holds fewer than ``k`` other points, the nearest points outside it fill the rest (the
-    supplement's ball sampling). The choice depends on distances only, so it is rotation invariant for a
-    fixed random state.
+    supplement's ball sampling). For a fixed random state the choice is rotation invariant, but the
+    draws follow point order: permuted copies get other neighbours (the supplement's 3.35° on copies).
     """
-    with torch.no_grad():
-        d2 = _pairwise_sq_dist(points)
-        r2 = radius * radius
+    r2 = radius * radius
+
+    def score(d2: torch.Tensor) -> torch.Tensor:
         # In-ball points get a random score in [0, r²), others keep d² (≥ r²): the k smallest scores
         # are k random in-ball points, topped up by the nearest outside.
-        score = torch.where(d2 < r2, torch.rand(d2.shape, generator=generator, dtype=d2.dtype, device=d2.device) * r2, d2)
-        score.diagonal(dim1=-2, dim2=-1).fill_(float("inf"))
-        return score.topk(k, dim=-1, largest=False).indices
+        noise = torch.rand(d2.shape, generator=generator, dtype=d2.dtype, device=d2.device)
+        return torch.where(d2 < r2, noise * r2, d2)
+
+    with torch.no_grad():
+        return _nearest(points, k, score)[1]
 
 
 class EdgeInit(nn.Module):

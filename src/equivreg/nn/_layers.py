@@ -27,11 +27,14 @@ EPS = 1e-6
 
 
 def _channel_matmul(weight: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """``weight [O, C] · x [B, C, 3, ...] -> [B, O, 3, ...]`` as one batched matmul."""
+    """``weight [O, C] · x [B, C, 3, ...] -> [B, O, 3, ...]`` as one batched matmul.
+
+    An explicit ``bmm`` over the expanded (stride-0) weight: ``torch.matmul(weight, x)`` with a
+    parameter folds ``x`` into 2-D through transposed copies, which made the encoder 2x slower.
+    """
     b, c = x.shape[:2]
-    rest = x.shape[2:]
-    out = torch.matmul(weight, x.reshape(b, c, -1))  # [B, O, 3·...]
-    return out.reshape(b, weight.shape[0], *rest)
+    out = torch.bmm(weight.expand(b, -1, -1), x.reshape(b, c, -1))  # [B, O, 3·...]
+    return out.reshape(b, weight.shape[0], *x.shape[2:])
 
 
 def _init_weight(out_channels: int, in_channels: int) -> nn.Parameter:
