@@ -137,6 +137,8 @@ def _print_text(res) -> None:  # noqa: ANN001
 
 
 def _cmd_register(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
     from .io import read_points, write_ply
     from .registration import register_many
 
@@ -151,7 +153,9 @@ def _cmd_register(args: argparse.Namespace) -> int:
     files = _read_pairs(args.pairs) if args.pairs else [(args.source, args.target)]
     model = load_model(args.weights)
     start = time.perf_counter()
-    clouds = {p: read_points(p, seed=args.seed) for p in dict.fromkeys(f for pair in files for f in pair)}
+    many = len(files) > 1
+    paths = list(dict.fromkeys(f for pair in files for f in pair))
+    clouds = {p: read_points(p, seed=args.seed) for p in tqdm(paths, desc="reading", unit="file", disable=None if many else True)}
     results = register_many(
         [(clouds[s], clouds[t]) for s, t in files],
         model=model,
@@ -159,6 +163,7 @@ def _cmd_register(args: argparse.Namespace) -> int:
         sampling=args.sampling,
         seed=args.seed,
         names=files,
+        progress=many,
     )
     per_pair = (time.perf_counter() - start) / len(files)
     for res in results:

@@ -11,6 +11,7 @@ from typing import Any, Literal, Union
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from .data.sampling import farthest_point_sample, random_sample
 from .errors import InputError
@@ -149,6 +150,7 @@ def register_many(
     seed: int = 0,
     device: str | torch.device = "cpu",
     names: Sequence[tuple[str, str]] | None = None,
+    progress: bool = False,
 ) -> list[RegistrationResult]:
     """Register many ``(source, target)`` pairs, encoding clouds in batches; results in input order.
 
@@ -168,6 +170,7 @@ def register_many(
         device: where the encoder runs.
         names: ``(source, target)`` labels for messages and results (default: the paths, or
             ``source``/``target``).
+        progress: show progress bars on stderr (when it is a terminal).
     """
     if not isinstance(model, EquivRegModel):
         model = load_model(model)
@@ -190,7 +193,7 @@ def register_many(
     slots: dict[object, int] = {}
     pair_slots: list[tuple[int, int]] = []
     labels: list[tuple[str, str]] = []
-    for i, (src, tgt) in enumerate(pairs):
+    for i, (src, tgt) in enumerate(tqdm(pairs, desc="preparing", unit="pair", disable=None if progress else True)):
         ends, pair_labels = [], []
         for cloud, role in ((src, "source"), (tgt, "target")):
             default = f"{role} #{i}" if len(pairs) > 1 else role
@@ -213,7 +216,8 @@ def register_many(
     by_size: dict[int, list[int]] = defaultdict(list)
     for idx, c in enumerate(clouds):
         by_size[len(c)].append(idx)
-    with torch.no_grad(), torch.random.fork_rng(devices=[]):
+    bar = tqdm(total=len(clouds), desc="encoding", unit="cloud", disable=None if progress else True)
+    with torch.no_grad(), torch.random.fork_rng(devices=[]), bar:
         torch.manual_seed(seed)
         for idxs in by_size.values():
             for j in range(0, len(idxs), batch_size):
@@ -222,6 +226,7 @@ def register_many(
                 q = model.encode(batch).to("cpu", torch.float64)  # [b, C, 3]
                 for k, qk in zip(chunk, q):
                     features[k] = qk
+                bar.update(len(chunk))
         q_src = torch.stack([features[a] for a, _ in pair_slots])  # [P, C, 3]
         q_tgt = torch.stack([features[b] for _, b in pair_slots])
         alignment = model.align(q_src, q_tgt)
