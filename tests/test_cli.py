@@ -51,7 +51,7 @@ def test_register_round_trip_in_every_point_format(tmp_path, capsys, suffix):
 
 @pytest.mark.parametrize("suffix", [".off", ".obj", ".stl", ".ply"])
 def test_register_accepts_meshes(tmp_path, capsys, suffix):
-    mesh = procedural_mesh("superellipsoid", seed=2, subdivisions=3)
+    mesh = procedural_mesh("superellipsoid", seed=2)
     path = tmp_path / f"m{suffix}"
     mesh.export(path)
     code, out, err = run(capsys, "register", str(path), str(path), "--json", "--weights", "init:tiny")

@@ -46,7 +46,7 @@ def test_point_formats_round_trip(tmp_path, suffix):
 
 @pytest.mark.parametrize("suffix", [".off", ".obj", ".stl", ".ply", ".glb"])
 def test_meshes_are_sampled_on_their_surface(tmp_path, suffix):
-    mesh = procedural_mesh("blob", seed=1, subdivisions=3)
+    mesh = procedural_mesh("blob", seed=1)
     path = tmp_path / f"m{suffix}"
     mesh.export(path)
     pts = read_points(path, mesh_samples=500, seed=3)

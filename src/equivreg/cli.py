@@ -93,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
         "the mean rotation error per column.",
     )
     demo.add_argument("--weights", default="default", metavar="NAME|PATH", help=WEIGHTS_HELP)
-    demo.add_argument("--trials", type=int, default=3, help="random rotations per shape and column (default 3)")
+    demo.add_argument("--trials", type=int, default=2, help="random rotations per shape and column (default 2)")
     demo.add_argument("--points", type=int, default=1024, help="points per cloud (default 1024)")
     demo.add_argument("--seed", type=int, default=0)
     return parser

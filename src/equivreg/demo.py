@@ -79,16 +79,17 @@ def _fmt(x: float) -> str:
 def format_demo(res: DemoResult) -> str:
     """The paper-style table: rows conditions × shapes, columns max initial angle, mean error in degrees."""
     status = "trained" if res.trained else "untrained seeded init"
+    w = max(len(s) for s in (*res.shapes, "all shapes")) + 2
     lines = [
         f"equivreg demo: model {res.model} ({status}), {res.points} points per cloud, "
         f"{res.trials} random rotations per shape and column",
         "Mean rotation error after registration (degrees); columns: max initial rotation angle",
         "",
-        f"{'condition':<14}{'shape':<16}" + "".join(f"{a:>9}" for a in res.angles),
+        f"{'condition':<14}{'shape':<{w}}" + "".join(f"{a:>9}" for a in res.angles),
     ]
     for i, shape in enumerate(res.shapes):
-        lines.append(f"{'rotated copy':<14}{shape:<16}" + "".join(f" {_fmt(v)}" for v in res.errors_deg[i].mean(axis=-1)))
-    lines.append(f"{'rotated copy':<14}{'all shapes':<16}" + "".join(f" {_fmt(v)}" for v in res.errors_deg.mean(axis=(0, 2))))
+        lines.append(f"{'rotated copy':<14}{shape:<{w}}" + "".join(f" {_fmt(v)}" for v in res.errors_deg[i].mean(axis=-1)))
+    lines.append(f"{'rotated copy':<14}{'all shapes':<{w}}" + "".join(f" {_fmt(v)}" for v in res.errors_deg.mean(axis=(0, 2))))
     lines += [
         "",
         f"worst rotation error {res.errors_deg.max():.2e} deg; worst translation error {res.translation_errors.max():.2e}; "
