@@ -85,6 +85,29 @@ def build_parser() -> argparse.ArgumentParser:
     reg.add_argument("--json", action="store_true", help="print JSON (one object per pair and line) instead of text")
     _add_model_options(reg)
 
+    prep = sub.add_parser(
+        "prepare",
+        help="convert meshes, voxel grids or furniture libraries into OccNet-format training data",
+        description="Convert SOURCE into one OccNet-format folder per shape under --out: pointcloud.npz "
+        "(surface points + normals) and points.npz (queries + occupancy), normalised as OccNet (bounding-box "
+        "centre, largest extent / (1 - padding)). Non-watertight meshes are repaired first (voxel flood fill + "
+        "marching cubes at --resolution). Resumable: finished shapes are skipped. Rejected shapes are listed "
+        "with their reason in OUT/rejected.csv.",
+        epilog="SOURCE: a folder of meshes (OFF/OBJ/PLY/STL/GLB; ModelNet's <class>/{train,test}/ layout gives "
+        "category and split), a single mesh, a ModelNet voxel .npz (X_train/X_test), a Sweet Home 3D .sh3f "
+        "library or a folder of them (e.g. /usr/share/sweethome3d/furniture), or 'procedural:N'.",
+    )
+    prep.add_argument("source", help="what to convert (see below)")
+    prep.add_argument("--out", required=True, metavar="DIR", help="output folder (created; existing shapes are kept)")
+    prep.add_argument("--surface-points", type=int, default=10_000, help="surface samples per shape (default 10000)")
+    prep.add_argument("--query-points", type=int, default=20_000, help="uniform queries per shape (default 20000)")
+    prep.add_argument("--near-surface", type=int, default=0, metavar="N", help="extra queries near the surface (default 0)")
+    prep.add_argument("--padding", type=float, default=0.0, help="bounding-box padding of the normalisation (default 0)")
+    prep.add_argument("--resolution", type=int, default=64, help="voxel resolution of the watertight repair (default 64)")
+    prep.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    prep.add_argument("--limit", type=int, default=None, help="only the first N shapes")
+    prep.add_argument("--seed", type=int, default=0)
+
     demo = sub.add_parser(
         "demo",
         help="register rotated copies of built-in procedural shapes and print the error table",
@@ -186,6 +209,24 @@ def _cmd_register(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_prepare(args: argparse.Namespace) -> int:
+    from .data.prepare import PrepareConfig, prepare
+
+    cfg = PrepareConfig(
+        surface_points=args.surface_points,
+        query_points=args.query_points,
+        near_surface_points=args.near_surface,
+        padding=args.padding,
+        resolution=args.resolution,
+        seed=args.seed,
+    )
+    report = prepare(args.source, args.out, cfg, workers=args.workers, limit=args.limit)
+    for name, reason in report.rejected:
+        _warn(f"rejected {name}: {reason}")
+    print(f"{args.out}: {report.summary()}")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import format_demo, run_demo
 
@@ -215,7 +256,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     warnings.showwarning = _showwarning
     warnings.simplefilter("once", UntrainedModelWarning)
     try:
-        return {"register": _cmd_register, "demo": _cmd_demo}[args.command](args)
+        return {"register": _cmd_register, "prepare": _cmd_prepare, "demo": _cmd_demo}[args.command](args)
     except EquivregError as exc:
         print(f"equivreg: error: {exc}", file=sys.stderr)
         return 2

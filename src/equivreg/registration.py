@@ -13,20 +13,16 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .data.sampling import farthest_point_sample, random_sample
+from .data.sampling import farthest_point_sample, normalize_cloud, random_sample
 from .errors import InputError
 from .geometry import check_cloud_rank, matrix_to_quaternion
 from .io import read_points
 from .models import EquivRegModel, load_model
 
-__all__ = ["CloudLike", "RegistrationResult", "register", "register_many", "as_points", "normalize_cloud"]
+__all__ = ["CloudLike", "RegistrationResult", "register", "register_many", "as_points"]
 
 #: Anything ``register`` accepts as a cloud: a path, an ``[N, 3]`` array or tensor, an Open3D PointCloud.
 CloudLike = Union[str, "os.PathLike[str]", np.ndarray, torch.Tensor, Any]
-
-#: Clouds are scaled so that their RMS distance to the centroid is this (the training frame).
-CANONICAL_RMS_RADIUS = 0.5
-
 
 @dataclass(frozen=True)
 class RegistrationResult:
@@ -119,14 +115,6 @@ def as_points(cloud: CloudLike, name: str, *, min_points: int = 1, seed: int = 0
         raise InputError(f"{name}: {len(pts)} points; the encoder needs at least {min_points} (its neighbours k + 1)")
     check_cloud_rank(torch.from_numpy(pts), name=name)
     return pts
-
-
-def normalize_cloud(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Centre a cloud on its centroid and scale it to RMS radius 0.5: ``(normalised, centroid, scale)``."""
-    centroid = points.mean(axis=0)
-    centred = points - centroid
-    scale = float(np.sqrt((centred**2).sum(axis=1).mean())) / CANONICAL_RMS_RADIUS
-    return centred / scale, centroid, scale
 
 
 def _subsample(points: np.ndarray, n: int | None, sampling: str, rng: np.random.Generator) -> np.ndarray:

@@ -4,7 +4,24 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["farthest_point_sample", "random_sample"]
+__all__ = ["CANONICAL_RMS_RADIUS", "normalize_cloud", "farthest_point_sample", "random_sample"]
+
+#: Clouds enter the encoder centred and scaled to this RMS distance from their centroid, in training
+#: and at inference alike.
+CANONICAL_RMS_RADIUS = 0.5
+
+
+def normalize_cloud(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Centre a cloud ``[N, 3]`` on its centroid and scale it to RMS radius 0.5: ``(normalised, centroid, scale)``.
+
+    >>> p, c, s = normalize_cloud(np.array([[0.0, 0, 0], [2, 0, 0]]))
+    >>> p.tolist(), c.tolist(), s
+    ([[-0.5, 0.0, 0.0], [0.5, 0.0, 0.0]], [1.0, 0.0, 0.0], 2.0)
+    """
+    centroid = points.mean(axis=0)
+    centred = points - centroid
+    scale = float(np.sqrt((centred**2).sum(axis=1).mean())) / CANONICAL_RMS_RADIUS
+    return centred / scale, centroid, scale
 
 
 def _argmax_lexicographic(keys: list[np.ndarray], rtol: float) -> int:

@@ -1,0 +1,147 @@
+"""Training samples: stage 1 (one cloud + labelled queries) and stage 2 (pairs of one shape).
+
+Every sample is a pure function of ``(seed, epoch, index)``, so runs are reproducible whatever the
+number of worker processes. Clouds are normalised exactly as at inference
+(:func:`~equivreg.data.sampling.normalize_cloud`: centroid at 0, RMS radius 0.5) and the queries
+follow the same transform, so occupancy labels stay valid. Batches draw their point counts at random
+(:class:`RandomCounts`), since a batch needs one count per tensor.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from ..errors import InputError
+from .datasets import ShapeDataset
+from .perturb import rotation_by_protocol
+from .sampling import normalize_cloud
+
+__all__ = ["OccupancySamples", "PairSamples", "RandomCounts", "make_loader"]
+
+
+def _frame(points: np.ndarray, queries: np.ndarray, R: np.ndarray) -> dict[str, torch.Tensor]:
+    """Rotate a cloud and its queries by ``R`` and normalise both with the cloud's transform:
+    ``shape frame x = (normalised · scale + centroid) @ R``."""
+    cloud, centroid, scale = normalize_cloud(points @ R.T)
+    return {
+        "points": torch.from_numpy(cloud).float(),
+        "queries": torch.from_numpy((queries @ R.T - centroid) / scale).float(),
+        "centroid": torch.from_numpy(centroid).float(),
+        "scale": torch.tensor(scale, dtype=torch.float32),
+    }
+
+
+class _Samples(Dataset):
+    def __init__(self, shapes: ShapeDataset, *, n_queries: int, noise: float, seed: int) -> None:
+        if len(shapes) == 0:
+            raise InputError("no shapes to sample from")
+        self.shapes, self.n_queries, self.noise, self.seed, self.epoch = shapes, n_queries, noise, seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Draw other points, queries and poses from the same shapes."""
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.shapes)
+
+    def _rng(self, index: int) -> np.random.Generator:
+        return np.random.default_rng([self.seed, self.epoch, index])
+
+    def _draw(self, record, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if record.queries is None:
+            raise InputError(f"{record.name}: no occupancy labels (prepare the source first)")
+        pts = record.surface[rng.choice(len(record.surface), size=n, replace=n > len(record.surface))]
+        pts = pts + self.noise * rng.normal(size=pts.shape)
+        qi = rng.choice(len(record.queries), size=self.n_queries, replace=self.n_queries > len(record.queries))
+        return pts, record.queries[qi], record.occupancy[qi]
+
+
+class OccupancySamples(_Samples):
+    """Stage 1: ``points [n, 3]`` of a randomly rotated shape with noise σ, ``queries [Q, 3]`` and
+    ``occupancy [Q]`` in the same (normalised) frame, the ``rotation`` applied, and the
+    normalisation's ``centroid`` and ``scale``."""
+
+    def __init__(self, shapes: ShapeDataset, *, n_points: int = 1024, n_queries: int = 2048, noise: float = 0.01,
+                 max_angle_deg: float = 180.0, seed: int = 0) -> None:
+        super().__init__(shapes, n_queries=n_queries, noise=noise, seed=seed)
+        self.n_points, self.max_angle = n_points, max_angle_deg
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        rng = self._rng(index)
+        pts, queries, occ = self._draw(self.shapes[index], self.n_points, rng)
+        R = rotation_by_protocol(self.max_angle, rng)
+        return {
+            "index": torch.tensor(index),
+            **_frame(pts, queries, R),
+            "occupancy": torch.from_numpy(occ).float(),
+            "rotation": torch.from_numpy(R).float(),
+        }
+
+
+class PairSamples(_Samples):
+    """Stage 2: two clouds of one shape in different random poses, each with its own points, noise
+    and queries; ``rotation`` maps source to target (``target ≈ source @ rotation.T`` up to the
+    clouds' normalisation, which has no rotation)."""
+
+    def __init__(self, shapes: ShapeDataset, *, n_points: int = 1200, n_queries: int = 2048, noise: float = 0.01,
+                 seed: int = 0) -> None:
+        super().__init__(shapes, n_queries=n_queries, noise=noise, seed=seed)
+        self.n_points = n_points
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        rng = self._rng(index)
+        record = self.shapes[index]
+        out: dict[str, torch.Tensor] = {"index": torch.tensor(index)}
+        poses = []
+        for side in ("source", "target"):
+            pts, queries, occ = self._draw(record, self.n_points, rng)
+            R = rotation_by_protocol(180.0, rng)
+            poses.append(R)
+            out.update({f"{side}_{k}": v for k, v in _frame(pts, queries, R).items()})
+            out[f"{side}_occupancy"] = torch.from_numpy(occ).float()
+        out["rotation"] = torch.from_numpy(poses[1] @ poses[0].T).float()
+        return out
+
+
+class RandomCounts:
+    """Collate that cuts the named point tensors to one random count per batch and key.
+
+    ``RandomCounts({"source_points": (400, 1200), "target_points": (400, 1200)})``: the count is
+    drawn from the batch's sample indices, so it is reproducible with any number of workers.
+    Points come shuffled from the datasets, so a prefix is a uniform subsample.
+    """
+
+    def __init__(self, ranges: dict[str, tuple[int, int]], seed: int = 0) -> None:
+        for key, (lo, hi) in ranges.items():
+            if not 1 <= lo <= hi:
+                raise InputError(f"bad point-count range for {key}: {(lo, hi)}")
+        self.ranges, self.seed = ranges, seed
+
+    def __call__(self, samples: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+        batch = torch.utils.data.default_collate(list(samples))
+        rng = np.random.default_rng([self.seed, *batch["index"].tolist()])
+        for key, (lo, hi) in self.ranges.items():
+            n = int(rng.integers(lo, hi + 1))
+            if n > batch[key].shape[1]:
+                raise InputError(f"{key}: asked for {n} points, samples hold {batch[key].shape[1]}")
+            batch[key] = batch[key][:, :n]
+        return batch
+
+
+def make_loader(samples: Dataset, batch_size: int, *, workers: int = 2, shuffle: bool = True, seed: int = 0,
+                collate: RandomCounts | None = None, drop_last: bool = True) -> DataLoader:
+    """A DataLoader with ``workers`` processes and a seeded shuffle."""
+    return DataLoader(
+        samples,
+        batch_size=batch_size,
+        shuffle=shuffle,
+        num_workers=workers,
+        generator=torch.Generator().manual_seed(seed),
+        collate_fn=collate,
+        drop_last=drop_last,
+        persistent_workers=workers > 0,
+    )

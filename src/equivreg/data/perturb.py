@@ -1,0 +1,214 @@
+"""Perturbations for the paper's test conditions, composable and seeded.
+
+A perturbation is any ``f(points [N, 3], rng) -> points [M, 3]``; :func:`compose` chains them. The
+factories (:func:`noise`, :func:`subsample`, :func:`plane_crop`, :func:`outliers`) fix their
+parameters. :func:`make_pair` builds a registration pair from a dense surface sample by the paper's
+protocol (target = rotated source, angle uniform up to a maximum, random axis), and
+:data:`CONDITIONS` names the paper's tables: rotated copy, noise σ, densities n₁ vs n₂, independent
+resampling, partial overlap (plane crop) and outliers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..errors import InputError
+from ..geometry import random_rotation
+from .sampling import random_sample
+
+__all__ = [
+    "Perturbation",
+    "RegistrationPair",
+    "compose",
+    "noise",
+    "subsample",
+    "plane_crop",
+    "outliers",
+    "rotation_by_protocol",
+    "make_pair",
+    "aligned_pair",
+    "virtual_view_pair",
+    "adjacent_frames_pair",
+    "CONDITIONS",
+]
+
+Perturbation = Callable[[np.ndarray, np.random.Generator], np.ndarray]
+
+
+@dataclass(frozen=True, eq=False)
+class RegistrationPair:
+    """``target ≈ source @ rotation.T + translation`` (for the points the two clouds share)."""
+
+    source: np.ndarray  # [N1, 3]
+    target: np.ndarray  # [N2, 3]
+    rotation: np.ndarray  # [3, 3]
+    translation: np.ndarray  # [3]
+    condition: str = "custom"
+    meta: dict = field(default_factory=dict)
+
+
+def compose(*steps: Perturbation) -> Perturbation:
+    """Apply ``steps`` left to right."""
+
+    def run(points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        for step in steps:
+            points = step(points, rng)
+        return points
+
+    return run
+
+
+def noise(sigma: float) -> Perturbation:
+    """Isotropic Gaussian noise of standard deviation ``sigma`` on every point."""
+    if sigma < 0:
+        raise InputError(f"noise sigma must be >= 0, got {sigma}")
+    return lambda p, rng: p + sigma * rng.normal(size=p.shape)
+
+
+def subsample(n: int) -> Perturbation:
+    """``n`` points drawn without replacement (all of them if there are fewer)."""
+    if n < 1:
+        raise InputError(f"subsample needs n >= 1, got {n}")
+    return lambda p, rng: random_sample(p, n, rng)
+
+
+def plane_crop(keep: float) -> Perturbation:
+    """Keep the fraction ``keep`` of points on one side of a plane with a random normal."""
+    if not 0.0 < keep <= 1.0:
+        raise InputError(f"plane_crop keep must lie in (0, 1], got {keep}")
+
+    def crop(p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        d = rng.normal(size=3)
+        proj = p @ (d / np.linalg.norm(d))
+        return p[proj <= np.quantile(proj, keep)]
+
+    return crop
+
+
+def outliers(fraction: float, margin: float = 0.1) -> Perturbation:
+    """Add ``fraction · N`` points uniform in the bounding box grown by ``margin`` of its size."""
+    if fraction < 0:
+        raise InputError(f"outlier fraction must be >= 0, got {fraction}")
+
+    def add(p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        pad = margin * (hi - lo)
+        extra = rng.uniform(lo - pad, hi + pad, size=(int(round(fraction * len(p))), 3))
+        return np.concatenate([p, extra])
+
+    return add
+
+
+def rotation_by_protocol(max_angle_deg: float, rng: np.random.Generator) -> np.ndarray:
+    """One rotation: random axis, angle uniform in ``[0, max_angle_deg]`` (the paper's protocol)."""
+    gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
+    return random_rotation(1, max_angle_deg, generator=gen)[0].numpy()
+
+
+def make_pair(
+    surface: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    max_angle_deg: float = 180.0,
+    n_source: int = 1024,
+    n_target: int | None = None,
+    same_points: bool = False,
+    source_perturb: Perturbation | None = None,
+    target_perturb: Perturbation | None = None,
+    translation: float = 0.0,
+    condition: str = "custom",
+) -> RegistrationPair:
+    """A pair from a dense surface sample ``[S, 3]``.
+
+    ``same_points``: the target starts as the source's very points (a copy, permuted); otherwise the
+    two draw disjoint subsets of ``surface`` (independent resampling). Then each side is perturbed,
+    and the target is rotated by :func:`rotation_by_protocol` and shifted by a random vector of
+    norm ``translation``.
+    """
+    n_target = n_source if n_target is None else n_target
+    perm = rng.permutation(len(surface))
+    if same_points:
+        src = surface[perm[:n_source]]
+        tgt = src[rng.permutation(len(src))]
+    else:
+        if n_source + n_target > len(surface):
+            raise InputError(f"need {n_source + n_target} surface points for disjoint samples, have {len(surface)}")
+        src, tgt = surface[perm[:n_source]], surface[perm[n_source : n_source + n_target]]
+    if source_perturb is not None:
+        src = source_perturb(src, rng)
+    if target_perturb is not None:
+        tgt = target_perturb(tgt, rng)
+    R = rotation_by_protocol(max_angle_deg, rng)
+    direction = rng.normal(size=3)
+    t = translation * direction / np.linalg.norm(direction)
+    return RegistrationPair(src, tgt @ R.T + t, R, t, condition)
+
+
+def aligned_pair(
+    source: np.ndarray, target: np.ndarray, rng: np.random.Generator, *, max_angle_deg: float = 180.0, n: int | None = 1024,
+    condition: str = "custom",
+) -> RegistrationPair:
+    """Two clouds already in one frame (e.g. partial views aligned by ground truth), subsampled to
+    ``n`` points each and related by a rotation of the protocol about their common centroid.
+
+    The supplement's partial-overlap protocol: align with ground truth, then rotate apart so that
+    the clouds differ by a rotation only. Each cloud is first rotated by a uniform random pose too,
+    so nothing of the sensor's frame is left to recognise.
+    """
+    if n is not None:
+        source, target = random_sample(source, n, rng), random_sample(target, n, rng)
+    center = np.concatenate([source, target]).mean(axis=0)
+    pose = rotation_by_protocol(180.0, rng)  # common random frame
+    src = (source - center) @ pose.T
+    R = rotation_by_protocol(max_angle_deg, rng)
+    tgt = (target - center) @ pose.T @ R.T
+    return RegistrationPair(src, tgt, R, np.zeros(3), condition)
+
+
+def virtual_view_pair(
+    mesh, rng: np.random.Generator, *, angle_deg: float = 60.0, max_angle_deg: float = 180.0, n: int = 1024,
+    radius: float = 2.5, resolution: tuple[int, int] = (160, 120), noise_sigma: float = 0.0,
+) -> RegistrationPair:
+    """Two virtual depth scans of ``mesh`` from viewpoints ``angle_deg`` apart: a partial-overlap pair."""
+    from .scanner import VirtualScanner, view_pair
+
+    scanner = VirtualScanner(mesh, width=resolution[0], height=resolution[1])
+    center = np.asarray(mesh.bounds).mean(axis=0)
+    eyes = view_pair(radius, angle_deg, rng, center=center)
+    views = [scanner.scan(eye, target=center, noise=noise_sigma, rng=rng) for eye in eyes]
+    if min(len(v) for v in views) < 32:
+        raise InputError(f"a virtual view hit only {min(len(v) for v in views)} points: move the viewpoints closer")
+    pair = aligned_pair(views[0], views[1], rng, max_angle_deg=max_angle_deg, n=n, condition="virtual-views")
+    return RegistrationPair(pair.source, pair.target, pair.rotation, pair.translation, pair.condition, {"view_angle_deg": angle_deg})
+
+
+def adjacent_frames_pair(
+    sequence, i: int, j: int, rng: np.random.Generator, *, max_angle_deg: float = 180.0, n: int = 1024, stride: int = 1,
+) -> RegistrationPair:
+    """Frames ``i`` and ``j`` of a :class:`~equivreg.data.scans.SevenScenesSequence`, aligned by their
+    ground-truth poses (world frame), then rotated apart (the supplement's partial-overlap table)."""
+    src = sequence.points(j, coords="world", stride=stride)
+    tgt = sequence.points(i, coords="world", stride=stride)
+    pair = aligned_pair(src, tgt, rng, max_angle_deg=max_angle_deg, n=n, condition="adjacent-frames")
+    return RegistrationPair(pair.source, pair.target, pair.rotation, pair.translation, pair.condition, {"frames": (i, j)})
+
+
+#: The paper's conditions: ``name -> f(surface, rng, max_angle_deg, n) -> RegistrationPair``.
+CONDITIONS: dict[str, Callable[..., RegistrationPair]] = {
+    "copy": lambda s, rng, a, n=1024: make_pair(s, rng, max_angle_deg=a, n_source=n, same_points=True, condition="copy"),
+    "noise": lambda s, rng, a, n=1024: make_pair(
+        s, rng, max_angle_deg=a, n_source=n, same_points=True, source_perturb=noise(0.01), target_perturb=noise(0.01), condition="noise"
+    ),
+    "density": lambda s, rng, a, n=1024: make_pair(s, rng, max_angle_deg=a, n_source=n, n_target=n // 2, condition="density"),
+    "resample": lambda s, rng, a, n=1024: make_pair(s, rng, max_angle_deg=a, n_source=n, condition="resample"),
+    "partial": lambda s, rng, a, n=1024: make_pair(
+        s, rng, max_angle_deg=a, n_source=n, source_perturb=plane_crop(0.7), target_perturb=plane_crop(0.7), condition="partial"
+    ),
+    "outliers": lambda s, rng, a, n=1024: make_pair(
+        s, rng, max_angle_deg=a, n_source=n, same_points=True, target_perturb=outliers(0.1), condition="outliers"
+    ),
+}

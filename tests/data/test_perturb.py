@@ -1,0 +1,59 @@
+import numpy as np
+import pytest
+import torch
+
+from equivreg.data.perturb import CONDITIONS, compose, make_pair, noise, outliers, plane_crop, subsample
+from equivreg.errors import InputError
+from equivreg.geometry import rotation_error_deg
+
+
+def surface(n=5000):
+    p = np.random.default_rng(1).normal(size=(n, 3))
+    return p / np.linalg.norm(p, axis=1, keepdims=True) * [1.0, 0.7, 0.4]
+
+
+def test_factories():
+    rng = np.random.default_rng(0)
+    p = surface(1000)
+    assert np.std(noise(0.01)(p, rng) - p) == pytest.approx(0.01, rel=0.05)
+    assert len(subsample(100)(p, rng)) == 100 and len(subsample(5000)(p, rng)) == 1000
+    kept = plane_crop(0.6)(p, rng)
+    assert len(kept) == pytest.approx(600, abs=2)
+    assert len(outliers(0.1)(p, rng)) == 1100
+    chain = compose(subsample(500), noise(0.0), plane_crop(0.5))
+    assert len(chain(p, rng)) == pytest.approx(250, abs=2)
+    for bad in (lambda: noise(-1), lambda: subsample(0), lambda: plane_crop(0.0), lambda: outliers(-0.1)):
+        with pytest.raises(InputError):
+            bad()
+
+
+@pytest.mark.parametrize("condition", sorted(CONDITIONS))
+def test_conditions_follow_the_protocol(condition):
+    s = surface()
+    errs = []
+    for seed in range(20):
+        pair = CONDITIONS[condition](s, np.random.default_rng(seed), 60.0)
+        R = torch.from_numpy(pair.rotation)
+        errs.append(float(rotation_error_deg(R, torch.eye(3, dtype=R.dtype))))
+        assert pair.condition == condition
+    assert max(errs) <= 60.0 + 1e-9 and np.mean(errs) > 15
+    pair = CONDITIONS[condition](s, np.random.default_rng(0), 180.0)
+    n_src, n_tgt = len(pair.source), len(pair.target)
+    expected = {"copy": (1024, 1024), "noise": (1024, 1024), "density": (1024, 512), "resample": (1024, 1024), "outliers": (1024, 1126)}
+    if condition in expected:
+        assert (n_src, n_tgt) == expected[condition]
+    if condition == "copy":  # the same points, rotated and permuted
+        back = pair.target @ pair.rotation
+        assert np.allclose(np.sort(back, axis=0), np.sort(pair.source, axis=0))
+
+
+def test_make_pair_resample_is_disjoint_and_seeded():
+    s = surface()
+    a = make_pair(s, np.random.default_rng(3), n_source=100, translation=2.0)
+    b = make_pair(s, np.random.default_rng(3), n_source=100, translation=2.0)
+    assert np.array_equal(a.target, b.target) and np.linalg.norm(a.translation) == pytest.approx(2.0)
+    src_rows = {tuple(r) for r in a.source}
+    tgt_rows = {tuple(r) for r in (a.target - a.translation) @ a.rotation}
+    assert not src_rows & {tuple(np.round(r, 12)) for r in tgt_rows}
+    with pytest.raises(InputError, match="disjoint"):
+        make_pair(surface(100), np.random.default_rng(0), n_source=80)
