@@ -91,3 +91,13 @@ def test_pair_samples_and_random_counts(procedural):
     assert torch.equal(again[0]["target_points"], batches[0]["target_points"])  # seeded shuffle and counts
     with pytest.raises(InputError):
         RandomCounts({"x": (0, 5)})
+
+
+def test_loader_workers_do_not_change_the_batches(procedural):
+    samples = OccupancySamples(procedural, n_points=128, n_queries=64, seed=2)
+    collate = RandomCounts({"points": (64, 128)}, seed=1)
+    serial = list(make_loader(samples, batch_size=2, workers=0, collate=collate, seed=5))
+    parallel = list(make_loader(samples, batch_size=2, workers=2, collate=collate, seed=5))
+    assert len(serial) == len(parallel) == 2
+    for a, b in zip(serial, parallel):
+        assert all(torch.equal(a[k], b[k]) for k in a)

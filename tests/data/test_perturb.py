@@ -57,3 +57,40 @@ def test_make_pair_resample_is_disjoint_and_seeded():
     assert not src_rows & {tuple(np.round(r, 12)) for r in tgt_rows}
     with pytest.raises(InputError, match="disjoint"):
         make_pair(surface(100), np.random.default_rng(0), n_source=80)
+
+
+def _rigid_residual(pair, rotation=None):
+    """Median distance from the target, rotated back by ``rotation`` (default: the truth), to the source."""
+    from scipy.spatial import cKDTree
+
+    back = (pair.target - pair.translation) @ (pair.rotation if rotation is None else rotation)
+    return float(np.median(cKDTree(pair.source).query(back)[0]))
+
+
+def _off_by_90(pair):
+    """The true rotation composed with 90° about z: a wrong answer, as a reference."""
+    return pair.rotation @ np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+
+
+def test_virtual_view_pair_overlaps_partially():
+    from equivreg.data.perturb import virtual_view_pair
+    from equivreg.data.shapes import procedural_shape
+
+    mesh = procedural_shape("mug", seed=0).mesh
+    pair = virtual_view_pair(mesh, np.random.default_rng(0), angle_deg=60.0, n=512)
+    assert pair.source.shape == (512, 3) and pair.target.shape == (512, 3)
+    assert pair.condition == "virtual-views" and pair.meta["view_angle_deg"] == 60.0
+    # the overlap lines up under the ground truth (residual ~ the sampling spacing), not without it
+    assert _rigid_residual(pair) < 0.5 * _rigid_residual(pair, _off_by_90(pair))
+    far = virtual_view_pair(mesh, np.random.default_rng(0), angle_deg=180.0, n=512)
+    assert _rigid_residual(far) > _rigid_residual(pair)  # opposite views share less
+
+
+def test_adjacent_frames_pair(shared_data):
+    from equivreg.data.perturb import adjacent_frames_pair
+    from equivreg.data.scans import SevenScenesSequence
+
+    seq = SevenScenesSequence(shared_data / "7scenes_redkitchen_seq01")
+    pair = adjacent_frames_pair(seq, 8, 9, np.random.default_rng(0), max_angle_deg=90.0, n=1024, stride=4)
+    assert pair.source.shape == (1024, 3) and pair.meta["frames"] == (8, 9)
+    assert _rigid_residual(pair) < 0.5 * _rigid_residual(pair, _off_by_90(pair))  # the frames overlap under the truth
