@@ -8,7 +8,8 @@ import numpy as np
 import torch
 
 from .data.shapes import SHAPE_FAMILIES, procedural_points
-from .geometry import random_rotation, rotation_error_deg
+from .data.perturb import make_pair
+from .geometry import rotation_error_deg
 from .models import EquivRegModel
 from .registration import register_many
 
@@ -40,17 +41,15 @@ def run_demo(
     All pairs go through one batched :func:`~equivreg.register_many` call.
     """
     shapes = tuple(name for name, fam in SHAPE_FAMILIES.items() if not fam.symmetric)
-    gen = torch.Generator().manual_seed(seed)
     rng = np.random.default_rng(seed)
     pairs, truth = [], []
     for s, shape in enumerate(shapes):
         cloud = procedural_points(shape, seed=seed + s, n=points)
         for angle in angles:
-            for R in random_rotation(trials, float(angle), generator=gen).numpy():
-                t = rng.uniform(-1.0, 1.0, size=3)
-                target = (cloud @ R.T + t)[rng.permutation(points)]
-                pairs.append((cloud, target))
-                truth.append((R, t))
+            for _ in range(trials):
+                pair = make_pair(cloud, rng, max_angle_deg=float(angle), n_source=points, same_points=True, translation=1.0)
+                pairs.append((cloud, pair.target))  # the same array object: encoded once per shape
+                truth.append((pair.rotation, pair.translation))
     results = register_many(pairs, model=model, points=points, seed=seed)
     shape_ = (len(shapes), len(angles), trials)
     R_est = torch.from_numpy(np.stack([r.rotation for r in results]))

@@ -76,10 +76,18 @@ def test_occupancy_samples_are_reproducible_and_consistent(procedural):
 
 
 def test_pair_samples_and_random_counts(procedural):
-    pairs = PairSamples(procedural, n_points=300, n_queries=128, seed=1)
+    from scipy.spatial import cKDTree
+
+    pairs = PairSamples(procedural, n_points=300, n_queries=128, noise=0.0, seed=1)
     s = pairs[0]
     R = s["rotation"].double()
     assert torch.allclose(R @ R.T, torch.eye(3, dtype=R.dtype), atol=1e-5)
+    # direction: the source, un-normalised and rotated by R, lies on the target's surface
+    src = (s["source_points"].double() * s["source_scale"] + s["source_centroid"]) @ R.T
+    tgt = s["target_points"].double() * s["target_scale"] + s["target_centroid"]
+    d_right = np.median(cKDTree(tgt.numpy()).query(src.numpy())[0])
+    d_wrong = np.median(cKDTree(tgt.numpy()).query((src @ R @ R).numpy())[0])  # R applied the other way
+    assert d_right < 0.5 * d_wrong
     assert s["source_points"].shape == (300, 3) and s["target_queries"].shape == (128, 3)
     collate = RandomCounts({"source_points": (100, 300), "target_points": (100, 300)}, seed=0)
     loader = make_loader(pairs, batch_size=2, workers=0, collate=collate)
@@ -89,6 +97,9 @@ def test_pair_samples_and_random_counts(procedural):
     assert 100 <= n1 <= 300 and 100 <= n2 <= 300
     again = list(make_loader(pairs, batch_size=2, workers=0, collate=collate))
     assert torch.equal(again[0]["target_points"], batches[0]["target_points"])  # seeded shuffle and counts
+    cut = batches[0]["source_points"]  # the kept prefix is normalised again, like at inference
+    assert torch.allclose(cut.mean(dim=1), torch.zeros(2, 3), atol=1e-5)
+    assert torch.allclose(cut.square().sum(-1).mean(1).sqrt(), torch.full((2,), 0.5), atol=1e-4)
     with pytest.raises(InputError):
         RandomCounts({"x": (0, 5)})
 
@@ -96,8 +107,14 @@ def test_pair_samples_and_random_counts(procedural):
 def test_loader_workers_do_not_change_the_batches(procedural):
     samples = OccupancySamples(procedural, n_points=128, n_queries=64, seed=2)
     collate = RandomCounts({"points": (64, 128)}, seed=1)
-    serial = list(make_loader(samples, batch_size=2, workers=0, collate=collate, seed=5))
-    parallel = list(make_loader(samples, batch_size=2, workers=2, collate=collate, seed=5))
-    assert len(serial) == len(parallel) == 2
-    for a, b in zip(serial, parallel):
-        assert all(torch.equal(a[k], b[k]) for k in a)
+    epochs = {}
+    for workers in (0, 2):
+        serial_loader = make_loader(samples, batch_size=2, workers=workers, collate=collate, seed=5)
+        for epoch in (0, 1):
+            samples.set_epoch(epoch)
+            epochs[workers, epoch] = list(serial_loader)
+    for epoch in (0, 1):
+        for a, b in zip(epochs[0, epoch], epochs[2, epoch]):
+            assert all(torch.equal(a[k], b[k]) for k in a)
+    # a new epoch draws new points, with workers too
+    assert not torch.equal(epochs[2, 0][0]["queries"], epochs[2, 1][0]["queries"])

@@ -52,9 +52,12 @@ def test_make_pair_resample_is_disjoint_and_seeded():
     a = make_pair(s, np.random.default_rng(3), n_source=100, translation=2.0)
     b = make_pair(s, np.random.default_rng(3), n_source=100, translation=2.0)
     assert np.array_equal(a.target, b.target) and np.linalg.norm(a.translation) == pytest.approx(2.0)
-    src_rows = {tuple(r) for r in a.source}
-    tgt_rows = {tuple(r) for r in (a.target - a.translation) @ a.rotation}
-    assert not src_rows & {tuple(np.round(r, 12)) for r in tgt_rows}
+    from scipy.spatial import cKDTree
+
+    back = (a.target - a.translation) @ a.rotation  # the target's points in the source frame
+    assert cKDTree(a.source).query(back)[0].min() > 1e-9  # disjoint samples: no shared point
+    copy = make_pair(s, np.random.default_rng(3), n_source=100, same_points=True)
+    assert cKDTree(copy.source).query(copy.target @ copy.rotation)[0].max() < 1e-9  # a copy shares all
     with pytest.raises(InputError, match="disjoint"):
         make_pair(surface(100), np.random.default_rng(0), n_source=80)
 

@@ -65,9 +65,12 @@ def test_prepare_resumes_and_reports_rejects(tmp_path, mesh_folder):
     again = prepare(root, out, CFG, workers=1, progress=False)
     assert not again.written and sorted(again.skipped) == sorted(shapes)
     victim = next(iter(shapes))
-    (out / victim / "points.npz").unlink()  # as if killed mid-shape
+    (out / victim / "points.npz").unlink()  # an incomplete folder
+    (out / f".{victim}.abc123").mkdir()  # the temporary folder of a killed write
+    (out / f".{victim}.abc123" / "pointcloud.npz").write_bytes(b"partial")
     third = prepare(root, out, CFG, workers=1, progress=False)
-    assert third.written == [victim]
+    assert third.written == [victim] and not list(out.glob(".*"))
+    assert len(OccNetDataset(out)) == len(shapes)
 
 
 def test_voxel_grids_become_watertight_shapes(tmp_path):
@@ -96,6 +99,10 @@ def test_prepare_cli(tmp_path, mesh_folder, capsys):
     assert code == 2 and "no such file or folder" in capsys.readouterr().err
     code = main(["prepare", str(root), "--out", str(tmp_path / "o"), "--padding", "1.5"])
     assert code == 2 and "padding" in capsys.readouterr().err
+    code = main(["prepare", str(root), "--out", str(tmp_path / "o"), "--query-points", "999"])
+    assert code == 2 and "prepared with other settings" in capsys.readouterr().err
+    code = main(["prepare", "procedural:abc", "--out", str(tmp_path / "p")])
+    assert code == 2 and "procedural:N" in capsys.readouterr().err
 
 
 def test_modelnet10_voxels_are_usable_training_data(tmp_path, shared_data):

@@ -12,16 +12,16 @@
 
 from __future__ import annotations
 
-import functools
 import json
 import os
+from collections import OrderedDict
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
-from .occnet import ShapeRecord, read_occnet_shape
+from .occnet import ShapeRecord, occnet_normalization, read_occnet_shape
 from .prepare import PrepareConfig, label_shape
 from .sources import RawShape, discover
 
@@ -56,7 +56,8 @@ class OccNetDataset(ShapeDataset):
         self.root = Path(root)
         if not self.root.is_dir():
             raise InputError(f"{self.root}: no such folder")
-        folders = sorted({p.parent for p in self.root.glob("*/pointcloud.npz")} | {p.parent for p in self.root.glob("*/*/pointcloud.npz")})
+        found = {p.parent for p in self.root.glob("*/pointcloud.npz")} | {p.parent for p in self.root.glob("*/*/pointcloud.npz")}
+        folders = sorted(f for f in found if not f.name.startswith("."))  # hidden: unfinished writes
         if require_occupancy:
             folders = [f for f in folders if (f / "points.npz").is_file()]
         keep = None
@@ -68,7 +69,10 @@ class OccNetDataset(ShapeDataset):
         self.folders: list[Path] = []
         self.categories, self.splits = [], []
         for f in folders:
-            meta = json.loads((f / "meta.json").read_text()) if (f / "meta.json").is_file() else {}
+            try:
+                meta = json.loads((f / "meta.json").read_text()) if (f / "meta.json").is_file() else {}
+            except json.JSONDecodeError:
+                raise InputError(f"{f / 'meta.json'}: not valid JSON") from None
             if keep is not None and (f.parent, f.name) not in keep:
                 continue
             self.folders.append(f)
@@ -106,38 +110,51 @@ class ModelNetResampledDataset(ShapeDataset):
 
     def __getitem__(self, i: int) -> ShapeRecord:
         path = self.root / self.categories[i] / f"{self.names[i]}.txt"
-        data = np.loadtxt(path, delimiter=",", dtype=np.float64)
-        if data.ndim != 2 or data.shape[1] < 6:
+        try:
+            data = np.loadtxt(path, delimiter=",", dtype=np.float64, ndmin=2)
+        except (ValueError, OSError) as exc:
+            raise InputError(f"{path}: unreadable ({str(exc).splitlines()[0]})") from None
+        if data.shape[1] < 6:
             raise InputError(f"{path}: expected rows x,y,z,nx,ny,nz")
         pts = data[:, :3]
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        loc, scale = (lo + hi) / 2.0, float((hi - lo).max())
+        loc, scale = occnet_normalization(pts.min(axis=0), pts.max(axis=0))
         return ShapeRecord(self.names[i], (pts - loc) / scale, data[:, 3:6], loc=loc, scale=scale, category=self.categories[i], split=self.split)
 
 
 class SourceDataset(ShapeDataset):
-    """Any source of :func:`~equivreg.data.sources.discover`, sampled and labelled on access (cached)."""
+    """Any source of :func:`~equivreg.data.sources.discover`, sampled and labelled on access; the
+    last ``cache`` shapes are kept. ``split`` keeps the shapes of that split (ModelNet layouts)."""
 
-    def __init__(self, source: str | os.PathLike[str], cfg: PrepareConfig | None = None, *, cache: int = 256) -> None:
+    def __init__(self, source: str | os.PathLike[str], cfg: PrepareConfig | None = None, *, split: str | None = None,
+                 cache: int = 256) -> None:
         self.cfg = cfg or PrepareConfig()
-        self.shapes: list[RawShape] = discover(source, seed=self.cfg.seed)
+        self.shapes: list[RawShape] = [s for s in discover(source, seed=self.cfg.seed) if split is None or s.split == split]
+        if not self.shapes:
+            raise InputError(f"{source}: no shapes in split {split!r}")
         self.names = [s.name for s in self.shapes]
         self.categories = [s.category for s in self.shapes]
-        self._load = functools.lru_cache(maxsize=cache)(self._label)
-
-    def _label(self, i: int) -> ShapeRecord:
-        return label_shape(self.shapes[i], self.cfg)[0]
+        self.cache_size = cache
+        self._cache: OrderedDict[int, ShapeRecord] = OrderedDict()  # picklable, unlike lru_cache
 
     def __getitem__(self, i: int) -> ShapeRecord:
-        return self._load(i)
+        if i in self._cache:
+            self._cache.move_to_end(i)
+            return self._cache[i]
+        record = label_shape(self.shapes[i], self.cfg)[0]
+        self._cache[i] = record
+        if len(self._cache) > self.cache_size:
+            self._cache.popitem(last=False)
+        return record
 
 
 def open_dataset(path: str | os.PathLike[str], split: str | None = None, **kwargs) -> ShapeDataset:
     """The dataset for ``path``: prepared OccNet folders, a ``modelnet40_normal_resampled`` tree,
-    or any other source (labelled on access)."""
+    or any other source (labelled on access). ``kwargs`` go to that dataset's constructor."""
     p = Path(os.fspath(path))
     if p.is_dir() and (any(p.glob("*/pointcloud.npz")) or any(p.glob("*/*/pointcloud.npz"))):
         return OccNetDataset(p, split, **kwargs)
     if p.is_dir() and (p / "modelnet40_shape_names.txt").is_file():
+        if kwargs:
+            raise InputError(f"{p}: a modelnet40_normal_resampled tree takes no options, got {sorted(kwargs)}")
         return ModelNetResampledDataset(p, split)
-    return SourceDataset(path, **kwargs)
+    return SourceDataset(path, split=split, **kwargs)

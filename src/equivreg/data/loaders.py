@@ -18,7 +18,7 @@ from torch.utils.data import DataLoader, Dataset
 from ..errors import InputError
 from .datasets import ShapeDataset
 from .perturb import rotation_by_protocol
-from .sampling import normalize_cloud
+from .sampling import CANONICAL_RMS_RADIUS, normalize_cloud
 
 __all__ = ["OccupancySamples", "PairSamples", "RandomCounts", "make_loader"]
 
@@ -84,8 +84,9 @@ class OccupancySamples(_Samples):
 
 class PairSamples(_Samples):
     """Stage 2: two clouds of one shape in different random poses, each with its own points, noise
-    and queries; ``rotation`` maps source to target (``target ≈ source @ rotation.T`` up to the
-    clouds' normalisation, which has no rotation)."""
+    and queries; ``rotation`` maps source to target: in the shape's frame,
+    ``target·scale_t + centroid_t ≈ (source·scale_s + centroid_s) @ rotation.T`` (the normalisation
+    itself has no rotation)."""
 
     def __init__(self, shapes: ShapeDataset, *, n_points: int = 1200, n_queries: int = 2048, noise: float = 0.01,
                  seed: int = 0) -> None:
@@ -112,7 +113,8 @@ class RandomCounts:
 
     ``RandomCounts({"source_points": (400, 1200), "target_points": (400, 1200)})``: the count is
     drawn from the batch's sample indices, so it is reproducible with any number of workers.
-    Points come shuffled from the datasets, so a prefix is a uniform subsample.
+    Points come shuffled from the datasets, so a prefix is a uniform subsample; the kept prefix is
+    normalised again (and its ``queries``, ``centroid`` and ``scale`` updated), as at inference.
     """
 
     def __init__(self, ranges: dict[str, tuple[int, int]], seed: int = 0) -> None:
@@ -128,13 +130,29 @@ class RandomCounts:
             n = int(rng.integers(lo, hi + 1))
             if n > batch[key].shape[1]:
                 raise InputError(f"{key}: asked for {n} points, samples hold {batch[key].shape[1]}")
-            batch[key] = batch[key][:, :n]
+            _renormalize(batch, key.removesuffix("points"), n)
         return batch
+
+
+def _renormalize(batch: dict[str, torch.Tensor], side: str, n: int) -> None:
+    """Keep ``n`` points of ``{side}points`` and re-apply the inference normalisation to them."""
+    pts = batch[f"{side}points"][:, :n]  # [B, n, 3]
+    c = pts.mean(dim=1, keepdim=True)  # [B, 1, 3]
+    s = (pts - c).square().sum(dim=-1).mean(dim=1).sqrt().view(-1, 1, 1) / CANONICAL_RMS_RADIUS  # [B, 1, 1]
+    batch[f"{side}points"] = (pts - c) / s
+    if f"{side}queries" in batch:
+        batch[f"{side}queries"] = (batch[f"{side}queries"] - c) / s
+        batch[f"{side}centroid"] = batch[f"{side}centroid"] + batch[f"{side}scale"].view(-1, 1) * c.squeeze(1)
+        batch[f"{side}scale"] = batch[f"{side}scale"] * s.view(-1)
 
 
 def make_loader(samples: Dataset, batch_size: int, *, workers: int = 2, shuffle: bool = True, seed: int = 0,
                 collate: RandomCounts | None = None, drop_last: bool = True) -> DataLoader:
-    """A DataLoader with ``workers`` processes and a seeded shuffle."""
+    """A DataLoader with ``workers`` processes and a seeded shuffle.
+
+    Workers are not persistent: each epoch's workers get the dataset as it is then, so
+    ``samples.set_epoch(e)`` before iterating takes effect with any number of workers.
+    """
     return DataLoader(
         samples,
         batch_size=batch_size,
@@ -143,5 +161,4 @@ def make_loader(samples: Dataset, batch_size: int, *, workers: int = 2, shuffle:
         generator=torch.Generator().manual_seed(seed),
         collate_fn=collate,
         drop_last=drop_last,
-        persistent_workers=workers > 0,
     )

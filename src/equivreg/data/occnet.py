@@ -13,9 +13,11 @@ samples.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,10 +45,15 @@ class ShapeRecord:
     def __post_init__(self) -> None:
         if self.surface.ndim != 2 or self.surface.shape[1] != 3:
             raise InputError(f"{self.name}: surface must be [S, 3], got {list(self.surface.shape)}")
+        if self.normals is not None and self.normals.shape != self.surface.shape:
+            raise InputError(f"{self.name}: normals {list(self.normals.shape)} do not match surface {list(self.surface.shape)}")
         if (self.queries is None) != (self.occupancy is None):
             raise InputError(f"{self.name}: queries and occupancy come together")
-        if self.queries is not None and len(self.queries) != len(self.occupancy):
-            raise InputError(f"{self.name}: {len(self.queries)} queries but {len(self.occupancy)} labels")
+        if self.queries is not None:
+            if self.queries.ndim != 2 or self.queries.shape[1] != 3:
+                raise InputError(f"{self.name}: queries must be [Q, 3], got {list(self.queries.shape)}")
+            if self.occupancy.shape != (len(self.queries),) or self.occupancy.dtype != bool:
+                raise InputError(f"{self.name}: occupancy must be bool [{len(self.queries)}], got {self.occupancy.dtype} {list(self.occupancy.shape)}")
 
 
 def occnet_normalization(lo: np.ndarray, hi: np.ndarray, padding: float = 0.0) -> tuple[np.ndarray, float]:
@@ -65,8 +72,9 @@ def is_occnet_shape(folder: str | os.PathLike[str]) -> bool:
     return (f / "pointcloud.npz").is_file() and (f / "points.npz").is_file()
 
 
-def write_occnet_shape(folder: str | os.PathLike[str], record: ShapeRecord) -> None:
-    """Write ``record`` to ``folder`` atomically (a temporary sibling folder renamed into place)."""
+def write_occnet_shape(folder: str | os.PathLike[str], record: ShapeRecord, meta: dict | None = None) -> None:
+    """Write ``record`` (and ``meta`` as ``meta.json``) to ``folder`` atomically: a hidden temporary
+    sibling folder is renamed into place, so a folder either is complete or does not exist."""
     if record.queries is None:
         raise InputError(f"{record.name}: no labelled queries to write")
     folder = Path(folder)
@@ -88,6 +96,8 @@ def write_occnet_shape(folder: str | os.PathLike[str], record: ShapeRecord) -> N
             loc=loc.astype(np.float32),
             scale=np.float32(record.scale),
         )
+        if meta is not None:
+            (tmp / "meta.json").write_text(json.dumps(meta))
         if folder.exists():
             shutil.rmtree(folder)
         os.replace(tmp, folder)
@@ -113,6 +123,6 @@ def read_occnet_shape(folder: str | os.PathLike[str], *, category: str | None = 
             with np.load(folder / "points.npz") as pts:
                 queries = pts["points"].astype(np.float64)
                 occupancy = np.unpackbits(pts["occupancies"])[: len(queries)].astype(bool)
-    except (KeyError, ValueError, OSError) as exc:
-        raise InputError(f"{folder}: unreadable OccNet files ({exc})".splitlines()[0]) from None
+    except (KeyError, ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise InputError(f"{folder}: unreadable OccNet files ({type(exc).__name__}: {exc})".splitlines()[0]) from None
     return ShapeRecord(folder.name, surface, normals, queries, occupancy, loc, scale, category, split)

@@ -4,8 +4,10 @@ A perturbation is any ``f(points [N, 3], rng) -> points [M, 3]``; :func:`compose
 factories (:func:`noise`, :func:`subsample`, :func:`plane_crop`, :func:`outliers`) fix their
 parameters. :func:`make_pair` builds a registration pair from a dense surface sample by the paper's
 protocol (target = rotated source, angle uniform up to a maximum, random axis), and
-:data:`CONDITIONS` names the paper's tables: rotated copy, noise σ, densities n₁ vs n₂, independent
-resampling, partial overlap (plane crop) and outliers.
+:data:`CONDITIONS` names the conditions: the paper's tables (rotated copy, noise σ = 0.01,
+densities 1024 vs 512, independent resampling) and two extra ones (plane-cropped partial overlap,
+outliers). The paper's own partial overlap is :func:`adjacent_frames_pair` (7-Scenes, supplement);
+:func:`virtual_view_pair` makes the same kind of pair from a mesh.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 import torch
 
 from ..errors import InputError
-from ..geometry import random_rotation
+from ..geometry import random_rotation, uniform_rotation
 from .sampling import random_sample
 
 __all__ = [
@@ -156,13 +158,14 @@ def aligned_pair(
     ``n`` points each and related by a rotation of the protocol about their common centroid.
 
     The supplement's partial-overlap protocol: align with ground truth, then rotate apart so that
-    the clouds differ by a rotation only. Each cloud is first rotated by a uniform random pose too,
-    so nothing of the sensor's frame is left to recognise.
+    the clouds differ by a rotation only. Both are first turned by one common pose, uniform on
+    SO(3), so that nothing of the sensor's frame is left to recognise.
     """
     if n is not None:
         source, target = random_sample(source, n, rng), random_sample(target, n, rng)
     center = np.concatenate([source, target]).mean(axis=0)
-    pose = rotation_by_protocol(180.0, rng)  # common random frame
+    gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
+    pose = uniform_rotation(1, generator=gen)[0].numpy()  # common random frame
     src = (source - center) @ pose.T
     R = rotation_by_protocol(max_angle_deg, rng)
     tgt = (target - center) @ pose.T @ R.T
@@ -197,7 +200,9 @@ def adjacent_frames_pair(
     return RegistrationPair(pair.source, pair.target, pair.rotation, pair.translation, pair.condition, {"frames": (i, j)})
 
 
-#: The paper's conditions: ``name -> f(surface, rng, max_angle_deg, n) -> RegistrationPair``.
+#: ``name -> f(surface, rng, max_angle_deg, n) -> RegistrationPair``: the paper's Tables 1-3
+#: (``copy``, ``noise``, ``density``) and 7-Scenes resampling (``resample``), plus ``partial``
+#: (both clouds plane-cropped to 70 %) and ``outliers`` (10 % uniform outliers in the target).
 CONDITIONS: dict[str, Callable[..., RegistrationPair]] = {
     "copy": lambda s, rng, a, n=1024: make_pair(s, rng, max_angle_deg=a, n_source=n, same_points=True, condition="copy"),
     "noise": lambda s, rng, a, n=1024: make_pair(

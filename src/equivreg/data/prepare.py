@@ -12,7 +12,10 @@ import csv
 import hashlib
 import json
 import os
-from concurrent.futures import ProcessPoolExecutor
+import shutil
+from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -44,8 +47,8 @@ class PrepareConfig:
     def __post_init__(self) -> None:
         if min(self.surface_points, self.query_points) < 1 or self.near_surface_points < 0:
             raise InputError("surface_points and query_points must be positive, near_surface_points >= 0")
-        if self.resolution < 8:
-            raise InputError(f"resolution must be >= 8, got {self.resolution}")
+        if not 8 <= self.resolution <= 512:
+            raise InputError(f"resolution must lie in [8, 512] (memory grows with its cube), got {self.resolution}")
         if not 0.0 <= self.padding < 1.0 or self.query_padding < 0.0:
             raise InputError(f"padding must lie in [0, 1) and query_padding be >= 0, got {self.padding}, {self.query_padding}")
 
@@ -59,16 +62,14 @@ def label_shape(raw: RawShape, cfg: PrepareConfig) -> tuple[ShapeRecord, bool]:
     """Sample and label one shape: ``(record, repaired)``. Raises :class:`InputError` to reject it."""
     import trimesh
 
-    from .watertight import is_watertight, make_watertight, occupancy
+    from .watertight import ensure_watertight, occupancy
 
     rng = _shape_rng(cfg, raw.name)
     mesh = raw.load_mesh()
-    if not np.isfinite(mesh.vertices).all():
-        raise InputError(f"{raw.name}: non-finite vertex coordinates")
     repaired = False
-    if raw.kind != "procedural" and not is_watertight(mesh):
-        mesh = make_watertight(mesh, resolution=cfg.resolution)
-        repaired = True
+    if raw.kind != "procedural":  # procedural meshes are watertight by construction
+        mesh = ensure_watertight(mesh, resolution=cfg.resolution, name=raw.name)
+        repaired = mesh.metadata.get("repair") == "voxel"
     lo, hi = mesh.bounds
     loc, scale = occnet_normalization(lo, hi, cfg.padding)
     mesh = mesh.copy().apply_translation(-loc).apply_scale(1.0 / scale)
@@ -80,11 +81,11 @@ def label_shape(raw: RawShape, cfg: PrepareConfig) -> tuple[ShapeRecord, bool]:
     if cfg.near_surface_points:
         near, _ = trimesh.sample.sample_surface(mesh, cfg.near_surface_points, seed=rng)
         queries = np.concatenate([queries, near + cfg.near_surface_sigma * rng.normal(size=near.shape)])
+    queries = queries.astype(np.float16).astype(np.float64)  # label what is stored (OccNet: float16)
     if raw.kind == "procedural":  # exact: the analytic solid (in its own unit-cube frame)
-        shape = procedural_shape(*raw.key)
-        occ = shape.contains(queries * scale + loc)
+        occ = procedural_shape(*raw.key).contains(queries * scale + loc)
     else:
-        occ = occupancy(mesh, queries)
+        occ = occupancy(mesh, queries, check=False)  # ensure_watertight has checked the mesh
     if not occ.any():
         raise InputError(f"{raw.name}: no query point falls inside the shape (empty or flat geometry)")
     record = ShapeRecord(raw.name, np.asarray(surface), np.asarray(normals), queries, occ, loc, scale, raw.category, raw.split)
@@ -109,10 +110,8 @@ def _work(raw: RawShape, out: str, cfg: PrepareConfig) -> tuple[str, str, str]:
     """Worker: ``(name, status, reason)`` with status written | repaired | rejected."""
     try:
         record, repaired = label_shape(raw, cfg)
-        folder = Path(out) / raw.name
-        write_occnet_shape(folder, record)
         meta = {"name": raw.name, "category": raw.category, "split": raw.split, "source": raw.source, "repaired": repaired}
-        (folder / "meta.json").write_text(json.dumps(meta))
+        write_occnet_shape(Path(out) / raw.name, record, meta)
         return raw.name, "repaired" if repaired else "written", ""
     except InputError as exc:
         return raw.name, "rejected", str(exc)
@@ -131,13 +130,20 @@ def prepare(
 ) -> PrepareReport:
     """Convert ``source`` (see :func:`~equivreg.data.sources.discover`) into OccNet folders under ``out``.
 
-    Resumable: complete shape folders are skipped. Writes ``rejected.csv`` (name, reason) and the
-    split lists ``train.lst`` / ``test.lst`` (OccNet's) for the shapes that have a split.
+    Resumable: complete shape folders are skipped (a folder with other settings in its
+    ``prepare_config.json`` is refused). Writes ``rejected.csv`` (name, reason) and the split lists
+    ``train.lst`` / ``test.lst`` (OccNet's) for the shapes that have a split.
     """
     cfg = cfg or PrepareConfig()
+    if limit is not None and limit < 1:
+        raise InputError(f"limit must be positive, got {limit}")
+    shapes = discover(source, seed=cfg.seed)[:limit]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    shapes = discover(source, seed=cfg.seed)[:limit]
+    _check_config(out, cfg)
+    for stale in out.glob(".*.*"):  # temporary folders of writes that were killed
+        if stale.is_dir():
+            shutil.rmtree(stale, ignore_errors=True)
     report = PrepareReport()
     todo = []
     for raw in shapes:
@@ -146,24 +152,64 @@ def prepare(
         else:
             todo.append(raw)
     workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
-    bar = tqdm(total=len(todo), desc="prepare", unit="shape", disable=None if progress else True)
-    with bar:
-        if workers == 1:
-            for raw in todo:
-                _record(report, _work(raw, str(out), cfg))
-                bar.update()
-        else:
-            with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-                for res in pool.map(_work, todo, [str(out)] * len(todo), [cfg] * len(todo), chunksize=1):
-                    _record(report, res)
-                    bar.update()
+    with tqdm(total=len(todo), desc="prepare", unit="shape", disable=None if progress else True) as bar:
+        for res in _run(todo, str(out), cfg, workers):
+            _record(report, res)
+            bar.update()
     with open(out / "rejected.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["name", "reason"])
         w.writerows(report.rejected)
     _write_split_lists(out)
-    (out / "prepare_config.json").write_text(json.dumps(asdict(cfg), indent=2))
     return report
+
+
+def _check_config(out: Path, cfg: PrepareConfig) -> None:
+    """Resuming with other settings would mix two kinds of data in one folder: refuse."""
+    path = out / "prepare_config.json"
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            old = None
+        if old != asdict(cfg):
+            raise InputError(f"{out}: prepared with other settings ({path}); use the same settings or another --out")
+    else:
+        path.write_text(json.dumps(asdict(cfg), indent=2))
+
+
+def _run(todo: list[RawShape], out: str, cfg: PrepareConfig, workers: int) -> Iterator[tuple[str, str, str]]:
+    """Results of :func:`_work` for every shape. In worker processes, a worker that dies (a crash in
+    a native library, the OOM killer) breaks the pool: the shapes in flight are then retried one per
+    fresh process, the one that dies again is rejected, and the rest go on in a new pool."""
+    if workers == 1:
+        for raw in todo:
+            yield _work(raw, out, cfg)
+        return
+    spawn = get_context("spawn")
+    queue = list(reversed(todo))
+    while queue:
+        suspects: list[RawShape] = []
+        with ProcessPoolExecutor(workers, mp_context=spawn) as pool:
+            running = {}
+            while (queue or running) and not suspects:
+                while queue and len(running) < 2 * workers:
+                    raw = queue.pop()
+                    running[pool.submit(_work, raw, out, cfg)] = raw
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    raw = running.pop(fut)
+                    try:
+                        yield fut.result()
+                    except BrokenProcessPool:
+                        suspects.append(raw)
+            suspects.extend(running.values())
+        for raw in suspects:
+            with ProcessPoolExecutor(1, mp_context=spawn) as alone:
+                try:
+                    yield alone.submit(_work, raw, out, cfg).result()
+                except BrokenProcessPool:
+                    yield raw.name, "rejected", "its worker process died (a crash in a native library, or out of memory)"
 
 
 def _record(report: PrepareReport, res: tuple[str, str, str]) -> None:

@@ -162,7 +162,9 @@ def read_intrinsics(path: str | os.PathLike[str], *, width: int = 640, height: i
         raise InputError(f"{path}: expected a 3x3 camera matrix (3 lines), found {len(lines)} line(s)")
     K = _parse_matrix(lines, 0, 3, path)
     if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0.0:
-        raise InputError(f"{path}: not a camera matrix (expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]])")
+        raise InputError(f"{path}: not a camera matrix (expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]])")
+    if K[0, 1] != 0.0:
+        raise InputError(f"{path}: skewed camera matrices (K[0, 1] = {K[0, 1]}) are not supported")
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise InputError(f"{path}: focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
     return Intrinsics(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height))
@@ -372,12 +374,11 @@ class SevenScenesSequence:
     def __init__(self, folder: str | os.PathLike[str], *, intrinsics: Intrinsics | None = None) -> None:
         self.folder = Path(folder)
         _check_dir(self.folder)
-        self.frames: list[int] = sorted(
-            int(m.group(1)) for p in self.folder.iterdir() if (m := _FRAME_RE.match(p.name))
-        )
-        if not self.frames:
+        matches = [m for p in self.folder.iterdir() if (m := _FRAME_RE.match(p.name))]
+        if not matches:
             raise InputError(f"{self.folder}: no frame-NNNNNN.depth.png files in the folder")
-        self._digits = len(_FRAME_RE.match(next(self.folder.glob("frame-*.depth.png")).name).group(1))
+        self.frames: list[int] = sorted(int(m.group(1)) for m in matches)
+        self._digits = len(matches[0].group(1))
         if intrinsics is None:
             intrinsics = read_intrinsics(self.folder / "camera-intrinsics.txt")
         self.intrinsics = intrinsics

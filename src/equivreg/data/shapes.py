@@ -10,10 +10,13 @@ Families are randomised so that a shape has no rotational symmetry, except those
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .occnet import occnet_normalization
 
 __all__ = [
     "Primitive",
@@ -27,15 +30,9 @@ __all__ = [
 
 
 def _random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.random(random_state=rng).as_matrix()
 
 
 @dataclass(frozen=True)
@@ -250,27 +247,29 @@ SHAPE_FAMILIES: dict[str, ShapeFamily] = {
 }
 
 
+@functools.lru_cache(maxsize=64)
 def procedural_shape(family: str, seed: int = 0) -> ProceduralShape:
     """The shape of ``family`` (see :data:`SHAPE_FAMILIES`) for ``seed``, normalised to the unit cube.
 
     >>> s = procedural_shape("mug", seed=1)
     >>> bool(s.contains(np.zeros((1, 3)))[0]), s.symmetric
     (True, False)
+
+    Cached: the result is shared, so copy ``mesh`` before changing it.
     """
     if family not in SHAPE_FAMILIES:
         raise ValueError(f"unknown shape family {family!r}: choose from {', '.join(SHAPE_FAMILIES)}")
     fam = SHAPE_FAMILIES[family]
     parts = tuple(fam.make(np.random.default_rng([seed, list(SHAPE_FAMILIES).index(family)])))
     mesh = _union_mesh(parts)
-    lo, hi = mesh.bounds
-    loc, scale = (lo + hi) / 2.0, float((hi - lo).max())
+    loc, scale = occnet_normalization(*mesh.bounds)
     mesh.apply_translation(-loc).apply_scale(1.0 / scale)
     return ProceduralShape(family, seed, parts, fam.symmetric, loc, scale, mesh)
 
 
 def procedural_mesh(family: str, seed: int = 0):
-    """Watertight ``trimesh.Trimesh`` of :func:`procedural_shape` in the unit-cube frame."""
-    return procedural_shape(family, seed).mesh
+    """Watertight ``trimesh.Trimesh`` of :func:`procedural_shape` in the unit-cube frame (a copy)."""
+    return procedural_shape(family, seed).mesh.copy()
 
 
 def procedural_points(family: str, seed: int = 0, n: int = 1024) -> np.ndarray:

@@ -79,10 +79,12 @@ def _load_mesh_file(path: Path, trimesh):
 # --- voxel grids ----------------------------------------------------------------------------------
 
 
-@functools.lru_cache(maxsize=2)
-def _voxel_arrays(path: str) -> dict[str, np.ndarray]:
+@functools.lru_cache(maxsize=4)
+def _voxel_split(path: str, split: str) -> tuple[np.ndarray, tuple[int, ...]]:
+    """One split's grids, bit-packed (ModelNet10 train: 16 MB instead of 640 MB of int32)."""
     with np.load(path) as z:
-        return {k: z[k] for k in z.files}
+        grids = z[f"X_{split}"]
+    return np.packbits(grids.reshape(len(grids), -1) > 0.5, axis=1), grids.shape[1:]
 
 
 def _voxel_mesh(path: str, key: tuple[str, int]):
@@ -90,7 +92,8 @@ def _voxel_mesh(path: str, key: tuple[str, int]):
     from skimage.measure import marching_cubes
 
     split, index = key
-    grid = _voxel_arrays(path)[f"X_{split}"][index] > 0.5  # [D, H, W] bool
+    packed, shape = _voxel_split(path, split)
+    grid = np.unpackbits(packed[index])[: int(np.prod(shape))].reshape(shape).astype(bool)  # [D, H, W]
     if not grid.any():
         raise InputError(f"{path}: grid {split}[{index}] is empty")
     padded = np.pad(grid, 1).astype(np.float32)
@@ -100,14 +103,17 @@ def _voxel_mesh(path: str, key: tuple[str, int]):
 
 
 def _discover_voxels(path: Path) -> list[RawShape]:
-    arrays = _voxel_arrays(str(path))
+    with np.load(path) as z:
+        files = set(z.files)
+        labels = {split: z[f"y_{split}"] for split in ("train", "test") if f"y_{split}" in files}
     shapes = []
     for split in ("train", "test"):
-        if f"X_{split}" not in arrays:
+        if f"X_{split}" not in files:
             continue
-        labels = arrays.get(f"y_{split}")
-        for i in range(len(arrays[f"X_{split}"])):
-            cat = MODELNET10_CLASSES[int(labels[i])] if labels is not None and int(labels[i]) < 10 else None
+        count = len(_voxel_split(str(path), split)[0])
+        y = labels.get(split)
+        for i in range(count):
+            cat = MODELNET10_CLASSES[int(y[i])] if y is not None and 0 <= int(y[i]) < len(MODELNET10_CLASSES) else None
             shapes.append(RawShape(f"{cat or 'grid'}_{split}_{i:04d}", "voxel", str(path), (split, i), cat, split))
     if not shapes:
         raise InputError(f"{path}: no X_train / X_test voxel arrays")
@@ -165,21 +171,26 @@ def _discover_mesh_folder(root: Path) -> list[RawShape]:
     return shapes
 
 
+def _safe(name: str) -> str:
+    return re.sub(r"[^\w.+-]", "_", name).lstrip(".") or "shape"
+
+
 def _unique_names(shapes: list[RawShape]) -> list[RawShape]:
-    """Folder names must be unique: a repeated stem gets its category (then a counter) prefixed."""
-    seen: dict[str, int] = {}
+    """Folder names must be file-system safe and unique: a repeated stem gets its category (then a
+    counter) prefixed. Sanitised first, so that names differing only in unsafe characters collide here."""
+    stems = [_safe(s.name) for s in shapes]
     counts: dict[str, int] = {}
-    for s in shapes:
-        counts[s.name] = counts.get(s.name, 0) + 1
+    for stem in stems:
+        counts[stem] = counts.get(stem, 0) + 1
+    seen: set[str] = set()
     out = []
-    for s in shapes:
-        name = s.name if counts[s.name] == 1 else f"{s.category or 'shape'}-{s.name}"
-        if name in seen:
-            seen[name] += 1
-            name = f"{name}-{seen[name]}"
-        else:
-            seen[name] = 0
-        out.append(RawShape(re.sub(r"[^\w.+-]", "_", name), s.kind, s.source, s.key, s.category, s.split))
+    for s, stem in zip(shapes, stems):
+        base = stem if counts[stem] == 1 else _safe(f"{s.category or 'shape'}-{stem}")
+        name, k = base, 1
+        while name in seen:
+            name, k = f"{base}-{k}", k + 1
+        seen.add(name)
+        out.append(RawShape(name, s.kind, s.source, s.key, s.category, s.split))
     return out
 
 
@@ -187,13 +198,12 @@ def discover(source: str | os.PathLike[str], *, seed: int = 0) -> list[RawShape]
     """Every shape of ``source`` (see the module docstring), with unique file-system-safe names."""
     text = os.fspath(source)
     if text == "procedural" or text.startswith("procedural:"):
-        n = int(text.split(":", 1)[1]) if ":" in text else 64
+        count = text.split(":", 1)[1] if ":" in text else "64"
+        if not count.isdigit() or int(count) < 1:
+            raise InputError(f"{text}: write procedural:N with a positive number of shapes N")
         families = [f for f, fam in SHAPE_FAMILIES.items() if not fam.symmetric]
-        shapes = [
-            RawShape(f"{families[i % len(families)]}-{seed + i:05d}", "procedural", "procedural", (families[i % len(families)], seed + i), families[i % len(families)])
-            for i in range(n)
-        ]
-        return shapes
+        picks = [(families[i % len(families)], seed + i) for i in range(int(count))]
+        return [RawShape(f"{fam}-{s:05d}", "procedural", "procedural", (fam, s), fam) for fam, s in picks]
     path = Path(text)
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
