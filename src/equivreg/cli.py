@@ -6,6 +6,7 @@ Exit status: 0 on success, 2 for bad input (one line on stderr naming the file a
 from __future__ import annotations
 
 import argparse
+import os
 import csv
 import json
 import sys
@@ -107,6 +108,19 @@ def build_parser() -> argparse.ArgumentParser:
     prep.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     prep.add_argument("--limit", type=int, default=None, help="only the first N shapes")
     prep.add_argument("--seed", type=int, default=0)
+
+    tr = sub.add_parser(
+        "train",
+        help="train the encoder and occupancy decoder (stage 1 occupancy, stage 2 + registration, stage 3 scans)",
+        description="Train from a TOML/YAML config (a file, or a shipped one by name: tiny, small, small-7scenes, "
+        "paper-gpu; every field is documented in equivreg.train.config). Resumes from RUN_DIR/last.pt when it "
+        "exists, so a killed run continues where its last checkpoint left it. Writes RUN_DIR/last.pt, best.pt, "
+        "metrics.csv and TensorBoard events in RUN_DIR/tb. Several processes: torchrun --nproc_per_node N -m "
+        "equivreg train --config FILE (DDP; gloo on CPU, NCCL on GPU).",
+    )
+    tr.add_argument("--config", required=True, metavar="FILE|NAME", help="TOML or YAML config, or a shipped config name")
+    tr.add_argument("--run-dir", metavar="DIR", help="override the config's run_dir")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     demo = sub.add_parser(
         "demo",
@@ -227,6 +241,16 @@ def _cmd_prepare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .train import load_config, train
+
+    cfg = load_config(args.config, {"run_dir": args.run_dir} if args.run_dir else None)
+    result = train(cfg, progress=not args.no_progress)
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(json.dumps({"run_dir": cfg.run_dir, **result}))
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import format_demo, run_demo
 
@@ -256,7 +280,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     warnings.showwarning = _showwarning
     warnings.simplefilter("once", UntrainedModelWarning)
     try:
-        return {"register": _cmd_register, "prepare": _cmd_prepare, "demo": _cmd_demo}[args.command](args)
+        commands = {"register": _cmd_register, "prepare": _cmd_prepare, "train": _cmd_train, "demo": _cmd_demo}
+        return commands[args.command](args)
     except EquivregError as exc:
         print(f"equivreg: error: {exc}", file=sys.stderr)
         return 2

@@ -20,7 +20,7 @@ from .datasets import ShapeDataset
 from .perturb import rotation_by_protocol
 from .sampling import CANONICAL_RMS_RADIUS, normalize_cloud
 
-__all__ = ["OccupancySamples", "PairSamples", "RandomCounts", "make_loader"]
+__all__ = ["OccupancySamples", "PairSamples", "ScanPairSamples", "EpochBatches", "RandomCounts", "make_loader"]
 
 
 def _frame(points: np.ndarray, queries: np.ndarray, R: np.ndarray) -> dict[str, torch.Tensor]:
@@ -48,8 +48,13 @@ class _Samples(Dataset):
     def __len__(self) -> int:
         return len(self.shapes)
 
-    def _rng(self, index: int) -> np.random.Generator:
-        return np.random.default_rng([self.seed, self.epoch, index])
+    def _key(self, key: int | tuple[int, int]) -> tuple[int, int]:
+        """``index`` or ``(epoch, index)``: a sampler may name the epoch with each index, so that
+        epochs advance inside one long-lived loader."""
+        return (int(key[0]), int(key[1])) if isinstance(key, tuple) else (self.epoch, int(key))
+
+    def _rng(self, epoch: int, index: int) -> np.random.Generator:
+        return np.random.default_rng([self.seed, epoch, index])
 
     def _draw(self, record, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if record.queries is None:
@@ -70,12 +75,14 @@ class OccupancySamples(_Samples):
         super().__init__(shapes, n_queries=n_queries, noise=noise, seed=seed)
         self.n_points, self.max_angle = n_points, max_angle_deg
 
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        rng = self._rng(index)
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
+        epoch, index = self._key(key)
+        rng = self._rng(epoch, index)
         pts, queries, occ = self._draw(self.shapes[index], self.n_points, rng)
         R = rotation_by_protocol(self.max_angle, rng)
         return {
             "index": torch.tensor(index),
+            "epoch": torch.tensor(epoch),
             **_frame(pts, queries, R),
             "occupancy": torch.from_numpy(occ).float(),
             "rotation": torch.from_numpy(R).float(),
@@ -93,10 +100,11 @@ class PairSamples(_Samples):
         super().__init__(shapes, n_queries=n_queries, noise=noise, seed=seed)
         self.n_points = n_points
 
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        rng = self._rng(index)
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
+        epoch, index = self._key(key)
+        rng = self._rng(epoch, index)
         record = self.shapes[index]
-        out: dict[str, torch.Tensor] = {"index": torch.tensor(index)}
+        out: dict[str, torch.Tensor] = {"index": torch.tensor(index), "epoch": torch.tensor(epoch)}
         poses = []
         for side in ("source", "target"):
             pts, queries, occ = self._draw(record, self.n_points, rng)
@@ -106,6 +114,70 @@ class PairSamples(_Samples):
             out[f"{side}_occupancy"] = torch.from_numpy(occ).float()
         out["rotation"] = torch.from_numpy(poses[1] @ poses[0].T).float()
         return out
+
+
+class ScanPairSamples(Dataset):
+    """Stage 3 (real scans): one 7-Scenes frame sampled twice — two disjoint random subsets of its
+    points, with noise σ, each in a random pose (the paper's ``7scenes-resample``); no occupancy.
+    ``frames`` picks the frames of a :class:`~equivreg.data.scans.SevenScenesSequence`."""
+
+    def __init__(self, sequence, frames: Sequence[int] | None = None, *, n_points: int = 1024, noise: float = 0.0,
+                 stride: int = 2, seed: int = 0) -> None:
+        self.sequence, self.frames = sequence, list(sequence.frames if frames is None else frames)
+        if not self.frames:
+            raise InputError("no frames to sample from")
+        self.n_points, self.noise, self.stride, self.seed, self.epoch = n_points, noise, stride, seed, 0
+        self._cache: dict[int, np.ndarray] = {}
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
+        epoch, index = (int(key[0]), int(key[1])) if isinstance(key, tuple) else (self.epoch, int(key))
+        rng = np.random.default_rng([self.seed, epoch, index])
+        frame = self.frames[index]
+        if frame not in self._cache:
+            self._cache[frame] = self.sequence.points(frame, stride=self.stride)
+        pts = self._cache[frame]
+        if len(pts) < 2 * self.n_points:
+            raise InputError(f"frame {frame}: {len(pts)} points, need {2 * self.n_points} for two disjoint samples")
+        perm = rng.permutation(len(pts))
+        out: dict[str, torch.Tensor] = {"index": torch.tensor(index), "epoch": torch.tensor(epoch)}
+        poses = []
+        for side, idx in (("source", perm[: self.n_points]), ("target", perm[self.n_points : 2 * self.n_points])):
+            R = rotation_by_protocol(180.0, rng)
+            poses.append(R)
+            cloud = pts[idx] + self.noise * rng.normal(size=(self.n_points, 3))
+            out.update({f"{side}_{k}": v for k, v in _frame(cloud, np.zeros((0, 3)), R).items() if k != "queries"})
+        out["rotation"] = torch.from_numpy(poses[1] @ poses[0].T).float()
+        return out
+
+
+class EpochBatches(torch.utils.data.Sampler):
+    """An endless, resumable batch sampler: epoch ``e`` is a ``(seed, e)``-seeded permutation cut
+    into full batches; each yields ``[(e, index), ...]``. Under DDP, rank ``r`` of ``w`` takes
+    batches ``r, r + w, ...``. ``start`` skips that many of this rank's batches (resume)."""
+
+    def __init__(self, n: int, batch_size: int, *, seed: int = 0, rank: int = 0, world: int = 1, start: int = 0) -> None:
+        self.per_epoch = (n // batch_size) // world
+        if self.per_epoch < 1:
+            raise InputError(f"{n} samples make no full batch of {batch_size} for each of {world} process(es)")
+        self.n, self.batch_size, self.seed, self.rank, self.world, self.start = n, batch_size, seed, rank, world, start
+
+    def __iter__(self):
+        b = self.start
+        while True:
+            epoch, offset = divmod(b, self.per_epoch)
+            perm = np.random.default_rng([self.seed, epoch]).permutation(self.n)
+            j = (offset * self.world + self.rank) * self.batch_size
+            yield [(epoch, int(i)) for i in perm[j : j + self.batch_size]]
+            b += 1
+
+    def __len__(self) -> int:  # one epoch; the iterator itself is endless
+        return self.per_epoch
 
 
 class RandomCounts:
@@ -125,7 +197,7 @@ class RandomCounts:
 
     def __call__(self, samples: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
         batch = torch.utils.data.default_collate(list(samples))
-        rng = np.random.default_rng([self.seed, *batch["index"].tolist()])
+        rng = np.random.default_rng([self.seed, *batch["epoch"].tolist(), *batch["index"].tolist()])
         for key, (lo, hi) in self.ranges.items():
             n = int(rng.integers(lo, hi + 1))
             if n > batch[key].shape[1]:

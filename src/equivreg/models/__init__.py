@@ -1,5 +1,6 @@
 """Encoder presets, the registration model and its weights."""
 
+from .decoder import DECODER_PRESETS, DecoderConfig, OccupancyDecoder
 from .encoder import ENCODER_PRESETS, EncoderConfig, VNResnetPointnet
 from .model import (
     DEFAULT_WEIGHTS,
@@ -12,6 +13,9 @@ from .model import (
 )
 
 __all__ = [
+    "DECODER_PRESETS",
+    "DecoderConfig",
+    "OccupancyDecoder",
     "ENCODER_PRESETS",
     "EncoderConfig",
     "VNResnetPointnet",

@@ -13,6 +13,7 @@ from torch import nn
 
 from ..errors import CheckpointError
 from ..geometry import Alignment, kabsch
+from .decoder import DecoderConfig, OccupancyDecoder
 from .encoder import ENCODER_PRESETS, EncoderConfig, VNResnetPointnet
 
 __all__ = [
@@ -40,15 +41,19 @@ class UntrainedModelWarning(UserWarning):
 
 
 class EquivRegModel(nn.Module):
-    """Encoder plus closed-form feature alignment.
+    """Encoder plus closed-form feature alignment, and (for training) an occupancy decoder.
 
     ``encode(points [B, N, 3]) -> Q [B, C, 3]``; ``align(Q_src, Q_tgt)`` solves the orthogonal
-    Procrustes problem ``Q_tgt ≈ Q_src Rᵀ`` (Horn/Kabsch on the ``C`` feature rows, float64).
+    Procrustes problem ``Q_tgt ≈ Q_src Rᵀ`` (Horn/Kabsch on the ``C`` feature rows, float64);
+    ``occupancy_logits(queries [B, T, 3], Q) -> [B, T]``.
     """
 
-    def __init__(self, encoder: EncoderConfig | None = None, *, name: str = "custom", trained: bool = False) -> None:
+    def __init__(
+        self, encoder: EncoderConfig | None = None, decoder: DecoderConfig | None = None, *, name: str = "custom", trained: bool = False
+    ) -> None:
         super().__init__()
         self.encoder = VNResnetPointnet(encoder)
+        self.decoder = OccupancyDecoder(self.encoder.config.c_dim, decoder) if decoder is not None else None
         self.name = name
         self.trained = trained
 
@@ -56,8 +61,17 @@ class EquivRegModel(nn.Module):
     def encoder_config(self) -> EncoderConfig:
         return self.encoder.config
 
+    @property
+    def decoder_config(self) -> DecoderConfig | None:
+        return None if self.decoder is None else self.decoder.config
+
     def encode(self, points: torch.Tensor) -> torch.Tensor:
         return self.encoder(points)
+
+    def occupancy_logits(self, queries: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        if self.decoder is None:
+            raise ValueError(f"model {self.name!r} has no occupancy decoder")
+        return self.decoder(queries, q)
 
     @staticmethod
     def align(q_source: torch.Tensor, q_target: torch.Tensor) -> Alignment:
@@ -74,6 +88,7 @@ def save_checkpoint(model: EquivRegModel, path: str | os.PathLike[str], **extra:
         "format": CHECKPOINT_FORMAT,
         "version": CHECKPOINT_VERSION,
         "encoder": model.encoder_config.to_dict(),
+        "decoder": None if model.decoder_config is None else model.decoder_config.to_dict(),
         "name": model.name,
         "trained": model.trained,
         "state_dict": model.state_dict(),
@@ -107,8 +122,12 @@ def load_checkpoint(path: str | os.PathLike[str]) -> EquivRegModel:
     if payload.get("version") != CHECKPOINT_VERSION:
         raise CheckpointError(f"{path}: checkpoint version {payload.get('version')} is not supported (expected {CHECKPOINT_VERSION})")
     try:
+        decoder = payload.get("decoder")
         model = EquivRegModel(
-            EncoderConfig.from_dict(payload["encoder"]), name=str(payload.get("name", path.stem)), trained=bool(payload.get("trained", True))
+            EncoderConfig.from_dict(payload["encoder"]),
+            None if decoder is None else DecoderConfig.from_dict(decoder),
+            name=str(payload.get("name", path.stem)),
+            trained=bool(payload.get("trained", True)),
         )
         model.load_state_dict(payload["state_dict"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:

@@ -1,0 +1,18 @@
+"""Training: configs, losses and the two-stage (plus fine-tuning) trainer."""
+
+from .config import DataConfig, StageConfig, TrainConfig, ValConfig, load_config
+from .losses import occupancy_iou, occupancy_loss, registration_loss
+from .trainer import Trainer, train
+
+__all__ = [
+    "DataConfig",
+    "StageConfig",
+    "TrainConfig",
+    "ValConfig",
+    "load_config",
+    "occupancy_iou",
+    "occupancy_loss",
+    "registration_loss",
+    "Trainer",
+    "train",
+]

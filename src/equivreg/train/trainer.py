@@ -1,0 +1,340 @@
+"""The training loop: stages 1 → 2 → 3, resumable checkpoints, validation, metrics, DDP.
+
+Run state lives in ``run_dir``: ``last.pt`` (everything needed to continue: model, optimiser, step,
+RNG), ``best.pt`` (best validation so far), ``metrics.csv`` and TensorBoard events under ``tb/``.
+Checkpoints are written atomically every ``checkpoint_every`` steps and at every stage end, so a run
+killed at any moment loses at most one interval. Both files are ordinary equivreg checkpoints
+(``--weights runs/x/best.pt``), loaded with ``weights_only=True``.
+
+Under ``torchrun`` every process trains on its own shard of batches; gradients are averaged by
+``DistributedDataParallel`` (gloo on CPU, NCCL on GPU); rank 0 writes checkpoints and metrics.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+from tqdm import tqdm
+
+from ..data.datasets import ShapeDataset, open_dataset
+from ..data.loaders import EpochBatches, OccupancySamples, PairSamples, RandomCounts, ScanPairSamples
+from ..errors import CheckpointError, InputError
+from ..geometry import rotation_error_deg
+from ..models import DECODER_PRESETS, ENCODER_PRESETS, EquivRegModel, save_checkpoint
+from .config import StageConfig, TrainConfig
+from .losses import occupancy_iou, occupancy_loss, registration_loss
+
+__all__ = ["Trainer", "ShapeSubset", "ConcatShapes", "train"]
+
+METRIC_FIELDS = [
+    "step", "stage", "loss", "occupancy_loss", "registration_loss", "rotation_error_deg", "sv2_over_sv1", "sv3_over_sv1",
+    "lr", "seconds_per_step", "val_iou", "val_rotation_error_deg",
+]
+
+
+class ConcatShapes(ShapeDataset):
+    """Several shape datasets as one."""
+
+    def __init__(self, parts: list[ShapeDataset]) -> None:
+        self.parts = parts
+        self.index = [(p, i) for p in parts for i in range(len(p))]
+        self.names = [p.names[i] for p, i in self.index]
+        self.categories = [p.categories[i] for p, i in self.index]
+
+    def __getitem__(self, i: int):
+        part, j = self.index[i]
+        return part[j]
+
+
+class ShapeSubset(ShapeDataset):
+    """Items ``indices`` of a shape dataset."""
+
+    def __init__(self, base: ShapeDataset, indices: list[int]) -> None:
+        self.base, self.indices = base, list(indices)
+        self.names = [base.names[i] for i in self.indices]
+        self.categories = [base.categories[i] for i in self.indices]
+
+    def __getitem__(self, i: int):
+        return self.base[self.indices[i]]
+
+
+class _Step(nn.Module):
+    """One stage's losses as a module, so that DistributedDataParallel sees the whole forward."""
+
+    def __init__(self, model: EquivRegModel) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, batch: dict[str, torch.Tensor], stage: StageConfig, kind: int) -> dict[str, torch.Tensor]:
+        m, out = self.model, {}
+        if kind == 1:
+            q = m.encode(batch["points"])
+            out["occupancy_loss"] = occupancy_loss(m.occupancy_logits(batch["queries"], q), batch["occupancy"])
+            out["loss"] = stage.occupancy_weight * out["occupancy_loss"]
+            return out
+        q_s, q_t = m.encode(batch["source_points"]), m.encode(batch["target_points"])
+        reg, alignment = registration_loss(q_s, q_t, batch["rotation"])
+        out["registration_loss"] = reg
+        loss = stage.registration_weight * reg
+        if stage.occupancy_weight > 0:
+            occ = 0.5 * (
+                occupancy_loss(m.occupancy_logits(batch["source_queries"], q_s), batch["source_occupancy"])
+                + occupancy_loss(m.occupancy_logits(batch["target_queries"], q_t), batch["target_occupancy"])
+            )
+            out["occupancy_loss"] = occ
+            loss = loss + stage.occupancy_weight * occ
+        out["loss"] = loss
+        with torch.no_grad():
+            sv = alignment.singular_values
+            out["sv2_over_sv1"] = (sv[:, 1] / sv[:, 0].clamp_min(1e-30)).mean()
+            out["sv3_over_sv1"] = (sv[:, 2] / sv[:, 0].clamp_min(1e-30)).mean()
+            out["rotation_error_deg"] = rotation_error_deg(alignment.rotation, batch["rotation"].to(alignment.rotation.dtype)).mean()
+        return out
+
+
+def _split_shapes(shapes: ShapeDataset, fraction: float, seed: int) -> tuple[ShapeDataset, ShapeDataset]:
+    perm = np.random.default_rng([seed, 7919]).permutation(len(shapes))
+    n_val = int(round(fraction * len(shapes))) if fraction > 0 else 0
+    if n_val >= len(shapes):
+        raise InputError(f"val_fraction {fraction} leaves no training shapes out of {len(shapes)}")
+    return ShapeSubset(shapes, sorted(perm[n_val:])), ShapeSubset(shapes, sorted(perm[:n_val]))
+
+
+class Trainer:
+    """Builds everything a :class:`TrainConfig` describes; :meth:`run` trains to the end (resuming)."""
+
+    def __init__(self, cfg: TrainConfig, *, progress: bool = True) -> None:
+        self.cfg = cfg
+        if cfg.preset not in ENCODER_PRESETS:
+            raise InputError(f"unknown preset {cfg.preset!r}: choose from {', '.join(ENCODER_PRESETS)}")
+        if not cfg.stages:
+            raise InputError("every stage has steps = 0: nothing to train")
+        self.distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+        if self.distributed and not dist.is_initialized():
+            dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        self.rank = dist.get_rank() if self.distributed else 0
+        self.world = dist.get_world_size() if self.distributed else 1
+        self.device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}" if torch.cuda.is_available() else "cpu")
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        self.run_dir = Path(cfg.run_dir)
+        self.progress = progress and self.rank == 0
+
+        torch.manual_seed(cfg.seed)  # identical initial weights on every rank
+        self.model = EquivRegModel(ENCODER_PRESETS[cfg.preset], DECODER_PRESETS[cfg.preset], name=cfg.preset, trained=True)
+        self.model.to(self.device)
+        if cfg.compile:
+            self.model.encoder = torch.compile(self.model.encoder)
+            self.model.decoder = torch.compile(self.model.decoder)
+        self.step_module: nn.Module = _Step(self.model)
+        if self.distributed:
+            self.step_module = nn.parallel.DistributedDataParallel(
+                self.step_module, device_ids=[self.device.index] if self.device.type == "cuda" else None, find_unused_parameters=True
+            )
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.stages[0][1].lr)
+        self.step = 0
+        self.best: dict[str, float] = {}
+
+        parts = [open_dataset(src, split=cfg.data.split) for src in cfg.data.sources]
+        shapes = parts[0] if len(parts) == 1 else ConcatShapes(parts)
+        self.train_shapes, self.val_shapes = _split_shapes(shapes, cfg.data.val_fraction, cfg.seed)
+        self.scans = None
+        if any(kind == 3 for kind, _ in cfg.stages):
+            if not cfg.data.scans:
+                raise InputError("stage 3 needs data.scans (a 7-Scenes sequence folder)")
+            from ..data.scans import SevenScenesSequence
+
+            self.scans = SevenScenesSequence(cfg.data.scans)
+
+    # --- data -------------------------------------------------------------------------------------
+
+    def _stage_start(self, kind: int) -> int:
+        start = 0
+        for k, s in self.cfg.stages:
+            if k == kind:
+                return start
+            start += s.steps
+        raise KeyError(kind)
+
+    def _batches(self, kind: int, stage: StageConfig, start: int) -> Iterator[dict[str, torch.Tensor]]:
+        lo, hi = stage.points
+        seed = self.cfg.seed * 10 + kind
+        if kind == 1:
+            samples = OccupancySamples(self.train_shapes, n_points=hi, n_queries=stage.queries, noise=stage.noise, seed=seed)
+            counts = RandomCounts({"points": (lo, hi)}, seed=seed)
+        elif kind == 2:
+            samples = PairSamples(self.train_shapes, n_points=hi, n_queries=stage.queries, noise=stage.noise, seed=seed)
+            counts = RandomCounts({"source_points": (lo, hi), "target_points": (lo, hi)}, seed=seed)
+        else:
+            samples = ScanPairSamples(self.scans, n_points=hi, noise=stage.noise, seed=seed)
+            counts = RandomCounts({"source_points": (lo, hi), "target_points": (lo, hi)}, seed=seed)
+        sampler = EpochBatches(len(samples), stage.batch_size, seed=seed, rank=self.rank, world=self.world, start=start)
+        loader = torch.utils.data.DataLoader(samples, batch_sampler=sampler, num_workers=self.cfg.data.workers, collate_fn=counts)
+        for batch in loader:
+            yield {k: v.to(self.device) for k, v in batch.items()}
+
+    # --- checkpoints ------------------------------------------------------------------------------
+
+    def _save(self, name: str) -> None:
+        if self.rank != 0:
+            return
+        save_checkpoint(
+            self.model, self.run_dir / name, step=self.step, optimizer=self.optimizer.state_dict(), best=self.best,
+            rng=torch.get_rng_state(), config=self.cfg.to_dict(),
+        )
+
+    def _resume(self) -> None:
+        path = self.run_dir / "last.pt"
+        if not path.is_file():
+            if self.cfg.init_from:  # fine-tuning: weights only, a fresh optimiser and step 0
+                from ..models import load_model
+
+                self.model.load_state_dict(load_model(self.cfg.init_from).state_dict())
+            return
+        try:
+            payload = torch.load(path, map_location=self.device, weights_only=True)
+        except Exception as exc:  # corrupt, truncated or foreign file
+            raise CheckpointError(f"{path}: cannot resume from it ({type(exc).__name__}); move it away to start over") from None
+        preset = payload.get("config", {}).get("preset") if isinstance(payload, dict) else None
+        if preset != self.cfg.preset:
+            raise CheckpointError(f"{path}: a run of preset {preset!r}, not {self.cfg.preset!r}: use another run_dir")
+        try:
+            self.model.load_state_dict(payload["state_dict"])
+            self.optimizer.load_state_dict(payload["optimizer"])
+            self.step, self.best = int(payload["step"]), dict(payload.get("best", {}))
+            torch.set_rng_state(payload["rng"].cpu())
+        except (KeyError, RuntimeError, ValueError) as exc:
+            raise CheckpointError(f"{path}: cannot resume ({str(exc).splitlines()[0]}); move it away to start over") from None
+
+    # --- logging ----------------------------------------------------------------------------------
+
+    def _open_metrics(self):
+        path = self.run_dir / "metrics.csv"
+        rows = []
+        if path.is_file():  # drop what came after the checkpoint we resume from
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= self.step]
+        f = open(path, "w", newline="")
+        writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+        f.flush()
+        return f, writer
+
+    def _tensorboard(self):
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:  # tensorboard not installed: CSV only
+            return None
+        return SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step)
+
+    # --- validation -------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def validate(self) -> dict[str, float]:
+        """Occupancy IoU and the mean rotation error of resampled pairs on held-out shapes."""
+        if len(self.val_shapes) == 0:
+            return {}
+        v = self.cfg.val
+        shapes = ShapeSubset(self.val_shapes, list(range(min(v.shapes, len(self.val_shapes)))))
+        self.model.eval()
+        ious, errs = [], []
+        occ = OccupancySamples(shapes, n_points=v.points, n_queries=2048, noise=0.0, seed=12345)
+        pairs = PairSamples(shapes, n_points=v.points, n_queries=1, noise=0.0, seed=54321)
+        for i in range(len(shapes)):
+            s = {k: t.unsqueeze(0).to(self.device) for k, t in occ[i].items()}
+            q = self.model.encode(s["points"])
+            ious.append(float(occupancy_iou(self.model.occupancy_logits(s["queries"], q), s["occupancy"])[0]))
+            p = {k: t.unsqueeze(0).to(self.device) for k, t in pairs[i].items()}
+            est = self.model.align(self.model.encode(p["source_points"]), self.model.encode(p["target_points"]))
+            errs.append(float(rotation_error_deg(est.rotation, p["rotation"].to(est.rotation.dtype))[0]))
+        self.model.train()
+        return {"val_iou": float(np.mean(ious)), "val_rotation_error_deg": float(np.mean(errs))}
+
+    # --- the loop ---------------------------------------------------------------------------------
+
+    def run(self) -> dict[str, Any]:
+        """Train (resuming from ``run_dir/last.pt`` if there is one) to the last step."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._resume()
+        total = self.cfg.total_steps
+        metrics_file = writer = tb = None
+        if self.rank == 0:
+            metrics_file, writer = self._open_metrics()
+            tb = self._tensorboard()
+        bar = tqdm(total=total, initial=self.step, desc="train", unit="step", disable=None if self.progress else True)
+        self.model.train()
+        last: dict[str, float] = {}
+        try:
+            for kind, stage in self.cfg.stages:
+                begin = self._stage_start(kind)
+                if self.step >= begin + stage.steps:
+                    continue
+                for group in self.optimizer.param_groups:
+                    group["lr"] = stage.lr
+                batches = self._batches(kind, stage, start=self.step - begin)
+                while self.step < begin + stage.steps:
+                    t0 = time.perf_counter()
+                    batch = next(batches)
+                    out = self.step_module(batch, stage, kind)
+                    self.optimizer.zero_grad(set_to_none=True)
+                    out["loss"].backward()
+                    self.optimizer.step()
+                    self.step += 1
+                    last = {k: float(v.detach()) for k, v in out.items()}
+                    if not math.isfinite(last["loss"]):
+                        raise RuntimeError(f"loss is {last['loss']} at step {self.step}: lower the learning rate")
+                    row = {"step": self.step, "stage": kind, "lr": stage.lr, "seconds_per_step": time.perf_counter() - t0, **last}
+                    if self.step % self.cfg.val.every == 0 or self.step == begin + stage.steps:
+                        row.update(self._validate_and_keep_best(kind))
+                    if self.rank == 0:
+                        writer.writerow({k: row.get(k, "") for k in METRIC_FIELDS})
+                        metrics_file.flush()
+                        if tb is not None:
+                            for k, val in row.items():
+                                if k not in ("step", "stage"):
+                                    tb.add_scalar(k, val, self.step)
+                    bar.set_postfix({k: f"{last[k]:.4g}" for k in ("loss", "rotation_error_deg") if k in last}, refresh=False)
+                    bar.update()
+                    if self.step % self.cfg.checkpoint_every == 0 or self.step == begin + stage.steps:
+                        self._save("last.pt")
+        finally:
+            bar.close()
+            if metrics_file is not None:
+                metrics_file.close()
+            if tb is not None:
+                tb.close()
+        return {"step": self.step, "last": last, "best": self.best}
+
+    def _validate_and_keep_best(self, kind: int) -> dict[str, float]:
+        result = self.validate() if self.rank == 0 else {}
+        if self.distributed:
+            dist.barrier()
+        if not result:
+            return {}
+        # stage 1 is judged by IoU; from stage 2 on, by the rotation error of resampled pairs
+        key, better = ("val_iou", max) if kind == 1 else ("val_rotation_error_deg", min)
+        score = result[key]
+        if self.best.get("stage") != kind or better(score, self.best[key]) == score:
+            self.best = {"stage": kind, "step": self.step, key: score}
+            self._save("best.pt")
+        return result
+
+
+def train(cfg: TrainConfig, *, progress: bool = True) -> dict[str, Any]:
+    """Run :class:`Trainer` on ``cfg``; under torchrun, tears the process group down at the end."""
+    try:
+        return Trainer(cfg, progress=progress).run()
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()

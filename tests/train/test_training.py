@@ -1,0 +1,181 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from equivreg.errors import CheckpointError, InputError
+from equivreg.models import DecoderConfig, EncoderConfig, EquivRegModel, load_checkpoint, load_model
+from equivreg.nn import assert_equivariant
+from equivreg.train import load_config, registration_loss, train
+from equivreg.train.config import CONFIG_DIR
+
+F64 = torch.float64
+REPO = Path(__file__).resolve().parents[2]
+
+
+def tiny_config(tmp_path: Path, *, steps=(8, 8), checkpoint_every=4, extra="") -> Path:
+    path = tmp_path / "cfg.toml"
+    path.write_text(textwrap.dedent(f"""
+        preset = "tiny"
+        run_dir = "{tmp_path / 'run'}"
+        checkpoint_every = {checkpoint_every}
+        threads = 1
+        [data]
+        sources = ["procedural:10"]
+        val_fraction = 0.2
+        workers = 0
+        [val]
+        every = 1000
+        shapes = 2
+        points = 128
+        [stage1]
+        steps = {steps[0]}
+        batch_size = 4
+        points = [100, 128]
+        queries = 128
+        [stage2]
+        steps = {steps[1]}
+        batch_size = 2
+        points = [64, 128]
+        queries = 64
+        registration_weight = 1.0
+    """) + extra)
+    return path
+
+
+@pytest.mark.parametrize("kind", ["cbn", "simple"])
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-9), (torch.float32, 1e-4)])
+def test_decoder_is_rotation_invariant(kind, dtype, tol):
+    model = EquivRegModel(EncoderConfig(hidden=16, c_dim=8, k=8), DecoderConfig(hidden=32, kind=kind)).eval()
+    cloud, queries = torch.randn(2, 80, 3, dtype=F64), torch.randn(2, 40, 3, dtype=F64)
+    model = model.to(dtype)
+
+    def logits(x):
+        return model.occupancy_logits(x[:, 80:], model.encode(x[:, :80]))
+
+    assert_equivariant(logits, torch.cat([cloud, queries], dim=1), in_vector_dim=-1, out_vector_dim=None, tolerance=tol, dtype=dtype)
+
+
+def test_registration_loss_gradients_stay_finite_for_close_singular_values():
+    base = torch.linalg.qr(torch.randn(8, 3, dtype=F64))[0]  # orthonormal columns: s1 = s2 = s3
+    q_s = (base.expand(3, 8, 3) + 1e-10 * torch.randn(3, 8, 3, dtype=F64)).requires_grad_(True)
+    R = torch.linalg.qr(torch.randn(3, 3, 3, dtype=F64))[0]
+    R = R * torch.det(R).view(-1, 1, 1)
+    loss, alignment = registration_loss(q_s, (q_s @ R.transpose(-1, -2)).detach(), R)
+    loss.backward()
+    assert torch.isfinite(q_s.grad).all() and float(loss.detach()) < 1e-12
+    assert alignment.singular_values.shape == (3, 3)
+
+
+def test_shipped_configs_load_and_bad_configs_are_refused(tmp_path):
+    names = sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
+    assert {"tiny", "small", "small-7scenes", "paper-gpu"} <= set(names)
+    for name in names:
+        cfg = load_config(name)
+        assert cfg.total_steps > 0
+    assert load_config("small").stage2.points == (400, 1200)
+    (tmp_path / "a.yaml").write_text("preset: tiny\nstage1:\n  steps: 3\n")
+    assert load_config(tmp_path / "a.yaml").stage1.steps == 3
+    (tmp_path / "b.toml").write_text("preset = 'tiny'\n[stage1]\nstep = 3\n")
+    with pytest.raises(InputError, match="unknown settings \\['step'\\]"):
+        load_config(tmp_path / "b.toml")
+    (tmp_path / "c.toml").write_text("preset = \n")
+    with pytest.raises(InputError, match="cannot parse"):
+        load_config(tmp_path / "c.toml")
+    with pytest.raises(InputError, match="no such config"):
+        load_config("nonexistent")
+
+
+def test_two_stages_train_and_write_checkpoints(tmp_path):
+    cfg = load_config(tiny_config(tmp_path))
+    result = train(cfg, progress=False)
+    run = tmp_path / "run"
+    assert result["step"] == 16 and result["best"]["stage"] == 2
+    rows = (run / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("step,stage,loss") and len(rows) == 17
+    assert any((run / "tb").iterdir())
+    model = load_checkpoint(run / "best.pt")
+    assert model.trained and model.decoder is not None
+    assert load_model(run / "last.pt").encoder_config == model.encoder_config
+    # the checkpoint carries the run's state, loadable without running code
+    payload = torch.load(run / "last.pt", weights_only=True)
+    assert payload["step"] == 16 and "optimizer" in payload and payload["config"]["preset"] == "tiny"
+    again = train(cfg, progress=False)  # finished: resumes at the end, trains nothing
+    assert again["step"] == 16
+
+
+def _final_weights(run_dir: Path) -> dict:
+    return torch.load(run_dir / "last.pt", weights_only=True)["state_dict"]
+
+
+def test_sigkill_and_resume_gives_the_same_weights(tmp_path):
+    straight = tmp_path / "straight"
+    straight.mkdir()
+    train(load_config(tiny_config(straight, steps=(12, 12))), progress=False)
+
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    cfg_path = tiny_config(killed, steps=(12, 12))
+    cmd = [sys.executable, "-m", "equivreg", "train", "--config", str(cfg_path), "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    metrics = killed / "run" / "metrics.csv"
+    deadline = time.time() + 240
+    while time.time() < deadline:  # kill mid-way, past a checkpoint (every 4 steps)
+        if metrics.exists() and len(metrics.read_text().splitlines()) > 1 + 9:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    state = torch.load(killed / "run" / "last.pt", weights_only=True)
+    assert 4 <= state["step"] < 24  # killed mid-run, after a checkpoint
+    subprocess.run(cmd, cwd=REPO, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=300)
+    resumed = torch.load(killed / "run" / "last.pt", weights_only=True)
+    assert resumed["step"] == 24
+    rows = [r.split(",")[0] for r in metrics.read_text().splitlines()[1:]]
+    assert rows == [str(i) for i in range(1, 25)]  # no step lost or logged twice
+    for (k, a), b in zip(_final_weights(straight / "run").items(), _final_weights(killed / "run").values()):
+        assert torch.allclose(a, b, atol=1e-5), k  # step, optimiser and RNG state continued exactly
+
+
+def test_incompatible_resume_is_refused(tmp_path):
+    cfg = load_config(tiny_config(tmp_path, steps=(2, 0)))
+    train(cfg, progress=False)
+    other = load_config(tiny_config(tmp_path, steps=(2, 0)), {"preset": "small"})
+    with pytest.raises(CheckpointError, match="preset 'tiny'"):
+        train(other, progress=False)
+    (tmp_path / "run" / "last.pt").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="cannot resume from it"):
+        train(cfg, progress=False)
+
+
+def test_ddp_two_cpu_processes_stay_in_sync(tmp_path):
+    cfg_path = tiny_config(tmp_path, steps=(4, 4), checkpoint_every=100)
+    script = tmp_path / "ddp.py"
+    script.write_text(textwrap.dedent(f"""
+        import json, torch, torch.distributed as dist
+        from equivreg.train import load_config
+        from equivreg.train.trainer import Trainer
+        t = Trainer(load_config({str(cfg_path)!r}), progress=False)
+        t.run()
+        flat = torch.cat([p.detach().flatten() for p in t.model.parameters()])
+        out = [None] * dist.get_world_size()
+        dist.all_gather_object(out, [float(flat.sum()), float(flat.abs().sum()), flat[:5].tolist()])
+        if dist.get_rank() == 0:
+            open({str(tmp_path / 'sums.json')!r}, "w").write(json.dumps(out))
+        dist.destroy_process_group()
+    """))
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517", str(script)],
+        cwd=REPO, check=True, env=env, timeout=300, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )
+    sums = json.loads((tmp_path / "sums.json").read_text())
+    assert len(sums) == 2 and sums[0] == sums[1]  # identical parameters after DDP steps
+    assert torch.load(tmp_path / "run" / "last.pt", weights_only=True)["step"] == 8
