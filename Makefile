@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install system-deps bench clean
+.PHONY: demo test install system-deps bench weights-data train-small clean
 
 demo: install
 	$(VENV)/bin/equivreg demo
@@ -32,6 +32,19 @@ $(STAMP): pyproject.toml constraints.txt | system-deps
 
 bench: install
 	$(PY) benchmarks/bench_encoder.py
+
+# The shipped weights: prepare the training data, then train (resumable: rerun to continue).
+DATA ?= data
+SHARED ?= ../shared/data
+JEMALLOC := $(firstword $(wildcard /usr/lib/x86_64-linux-gnu/libjemalloc.so.2 /usr/lib/aarch64-linux-gnu/libjemalloc.so.2))
+weights-data: install
+	@test -d /usr/share/sweethome3d/furniture || apt-get install -y -qq sweethome3d-furniture
+	$(VENV)/bin/equivreg prepare procedural:1024 --out $(DATA)/procedural
+	$(VENV)/bin/equivreg prepare /usr/share/sweethome3d/furniture --out $(DATA)/sh3d
+	$(VENV)/bin/equivreg prepare $(SHARED)/modelnet10_voxels/modelnet10_vox32.npz --split train --out $(DATA)/mn10vox
+
+train-small: weights-data
+	LD_PRELOAD=$(JEMALLOC) $(VENV)/bin/equivreg train --config small --no-progress
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache

@@ -106,7 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     prep.add_argument("--padding", type=float, default=0.0, help="bounding-box padding of the normalisation (default 0)")
     prep.add_argument("--resolution", type=int, default=64, help="voxel resolution of the watertight repair (default 64)")
     prep.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    prep.add_argument("--limit", type=int, default=None, help="only the first N shapes")
+    prep.add_argument("--limit", type=int, default=None, help="only N shapes, evenly spread over the source")
+    prep.add_argument("--split", default=None, help="only this split (train/test) of sources that have splits")
     prep.add_argument("--seed", type=int, default=0)
 
     tr = sub.add_parser(
@@ -234,7 +235,7 @@ def _cmd_prepare(args: argparse.Namespace) -> int:
         resolution=args.resolution,
         seed=args.seed,
     )
-    report = prepare(args.source, args.out, cfg, workers=args.workers, limit=args.limit)
+    report = prepare(args.source, args.out, cfg, workers=args.workers, limit=args.limit, split=args.split)
     for name, reason in report.rejected:
         _warn(f"rejected {name}: {reason}")
     print(f"{args.out}: {report.summary()}")

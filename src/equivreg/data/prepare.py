@@ -126,18 +126,24 @@ def prepare(
     *,
     workers: int | None = None,
     limit: int | None = None,
+    split: str | None = None,
     progress: bool = True,
 ) -> PrepareReport:
     """Convert ``source`` (see :func:`~equivreg.data.sources.discover`) into OccNet folders under ``out``.
 
-    Resumable: complete shape folders are skipped (a folder with other settings in its
+    ``split`` keeps one split of sources that have them (ModelNet); ``limit`` takes that many shapes
+    evenly spread over the source. Resumable: complete shape folders are skipped (a folder with other settings in its
     ``prepare_config.json`` is refused). Writes ``rejected.csv`` (name, reason) and the split lists
     ``train.lst`` / ``test.lst`` (OccNet's) for the shapes that have a split.
     """
     cfg = cfg or PrepareConfig()
     if limit is not None and limit < 1:
         raise InputError(f"limit must be positive, got {limit}")
-    shapes = discover(source, seed=cfg.seed)[:limit]
+    shapes = [s for s in discover(source, seed=cfg.seed) if split is None or s.split == split]
+    if not shapes:
+        raise InputError(f"{source}: no shapes in split {split!r}")
+    if limit is not None and limit < len(shapes):  # spread over the source (sources list by class)
+        shapes = [shapes[int(i)] for i in np.linspace(0, len(shapes) - 1, limit).round()]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _check_config(out, cfg)

@@ -68,7 +68,8 @@ class DataConfig:
     Attributes:
         sources: prepared OccNet folders (``equivreg prepare`` output) or any source that
             :func:`equivreg.data.open_dataset` takes (e.g. ``"procedural:256"``, labelled on access).
-        split: keep only this split of sources that have one (``"train"``); ``None`` keeps all.
+        split: keep only this split of sources that have splits (``"train"``: ModelNet's official
+            split); sources without splits (procedural, furniture) give all their shapes. ``None``: all.
         val_fraction: fraction of the shapes held out (seeded) for validation.
         scans: a 7-Scenes sequence folder for stage 3 (real scans, registration loss only).
         workers: DataLoader worker processes.

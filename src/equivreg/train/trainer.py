@@ -102,6 +102,17 @@ class _Step(nn.Module):
         return out
 
 
+def _source_split(source: str, split: str | None) -> str | None:
+    """``split`` for sources that have splits (a prepared folder with ``<split>.lst``, ModelNet
+    layouts); ``None`` (every shape) for those that have none (procedural, furniture)."""
+    path = Path(source)
+    if split is None or source.startswith("procedural"):
+        return None
+    if path.is_dir() and any(path.glob("*/pointcloud.npz")):
+        return split if (path / f"{split}.lst").is_file() else None
+    return split
+
+
 def _split_shapes(shapes: ShapeDataset, fraction: float, seed: int) -> tuple[ShapeDataset, ShapeDataset]:
     perm = np.random.default_rng([seed, 7919]).permutation(len(shapes))
     n_val = int(round(fraction * len(shapes))) if fraction > 0 else 0
@@ -145,7 +156,7 @@ class Trainer:
         self.step = 0
         self.best: dict[str, float] = {}
 
-        parts = [open_dataset(src, split=cfg.data.split) for src in cfg.data.sources]
+        parts = [open_dataset(src, split=_source_split(src, cfg.data.split)) for src in cfg.data.sources]
         shapes = parts[0] if len(parts) == 1 else ConcatShapes(parts)
         self.train_shapes, self.val_shapes = _split_shapes(shapes, cfg.data.val_fraction, cfg.seed)
         self.scans = None
