@@ -112,7 +112,7 @@ def test_rotated_copies_of_real_shapes(tmp_path, capsys, shared_data):
         rows.append(f"{f},t{i}.ply")
         truth.append((R, t))
     (tmp_path / "pairs.csv").write_text("\n".join(rows) + "\n")
-    code, out, err = run(capsys, "register", "--pairs", str(tmp_path / "pairs.csv"), "--json")
+    code, out, err = run(capsys, "register", "--pairs", str(tmp_path / "pairs.csv"), "--json", "--weights", "init:small")
     assert code == 0, err
     records = [json.loads(line) for line in out.splitlines()]
     errors = [err_deg(r["rotation"], R) for r, (R, _) in zip(records, truth)]

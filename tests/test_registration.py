@@ -25,7 +25,7 @@ def err_deg(R_est, R):
 
 
 def test_rotated_copies_register_exactly_at_every_angle():
-    """The default (untrained, seeded) model: mean error <= 0.001° at every max angle, translations to 1e-4."""
+    """The untrained, seeded encoder: mean error <= 0.001° at every max angle, translations to 1e-4."""
     shapes = [procedural_points(f, seed=s, n=1024) for s, f in enumerate(["blob", "superellipsoid", "rounded-box"])]
     pairs, truth = [], []
     for angle in DEMO_ANGLES:
@@ -33,7 +33,7 @@ def test_rotated_copies_register_exactly_at_every_angle():
             Q, R, t = rotated_copy(P, angle, seed=100 * angle + i)
             pairs.append((P, Q))
             truth.append((angle, R, t))
-    results = register_many(pairs)
+    results = register_many(pairs, model="init:small")
     for angle in DEMO_ANGLES:
         errs = [err_deg(r.rotation, R) for r, (a, R, _) in zip(results, truth) if a == angle]
         assert np.mean(errs) <= 1e-3, (angle, errs)
