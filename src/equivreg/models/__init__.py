@@ -4,6 +4,7 @@ from .decoder import DECODER_PRESETS, DecoderConfig, OccupancyDecoder
 from .encoder import ENCODER_PRESETS, EncoderConfig, VNResnetPointnet
 from .model import (
     DEFAULT_WEIGHTS,
+    WEIGHTS_DIR,
     EquivRegModel,
     UntrainedModelWarning,
     available_weights,
@@ -20,6 +21,7 @@ __all__ = [
     "EncoderConfig",
     "VNResnetPointnet",
     "DEFAULT_WEIGHTS",
+    "WEIGHTS_DIR",
     "EquivRegModel",
     "UntrainedModelWarning",
     "available_weights",

@@ -30,9 +30,9 @@ __all__ = [
 CHECKPOINT_FORMAT = "equivreg-model"
 CHECKPOINT_VERSION = 1
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
-#: The model ``register`` and ``demo`` use when no weights are named. Until trained weights ship it
-#: is the seeded initialisation of the ``small`` preset.
-DEFAULT_WEIGHTS = "init:small"
+#: The model ``register`` and ``demo`` use when no weights are named: the shipped ``small`` weights,
+#: or, where none ship, the seeded initialisation of the ``small`` preset.
+DEFAULT_WEIGHTS = "small" if (WEIGHTS_DIR / "small.pt").is_file() else "init:small"
 INIT_SEED = 0
 
 
@@ -102,6 +102,7 @@ def save_checkpoint(model: EquivRegModel, path: str | os.PathLike[str], **extra:
             torch.save(payload, f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; weights are shared files
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
