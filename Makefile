@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install system-deps bench weights-data train-small clean
+.PHONY: demo test install system-deps bench weights-data train clean
 
 demo: install
 	$(VENV)/bin/equivreg demo
@@ -43,8 +43,9 @@ weights-data: install
 	$(VENV)/bin/equivreg prepare /usr/share/sweethome3d/furniture --out $(DATA)/sh3d
 	$(VENV)/bin/equivreg prepare $(SHARED)/modelnet10_voxels/modelnet10_vox32.npz --split train --out $(DATA)/mn10vox
 
-train-small: weights-data
-	LD_PRELOAD=$(JEMALLOC) $(VENV)/bin/equivreg train --config small --no-progress
+PRESET ?= tiny
+train: weights-data
+	LD_PRELOAD=$(JEMALLOC) $(VENV)/bin/equivreg train --config $(PRESET) --no-progress
 
 clean:
 	rm -rf $(VENV) build src/*.egg-info .pytest_cache

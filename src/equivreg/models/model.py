@@ -31,8 +31,8 @@ CHECKPOINT_FORMAT = "equivreg-model"
 CHECKPOINT_VERSION = 1
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 #: The model ``register`` and ``demo`` use when no weights are named: the shipped ``small`` weights,
-#: or, where none ship, the seeded initialisation of the ``small`` preset.
-DEFAULT_WEIGHTS = "small" if (WEIGHTS_DIR / "small.pt").is_file() else "init:small"
+#: else the shipped ``tiny`` ones, or, where none ship, the seeded initialisation of ``small``.
+DEFAULT_WEIGHTS = next((n for n in ("small", "tiny") if (WEIGHTS_DIR / f"{n}.pt").is_file()), "init:small")
 INIT_SEED = 0
 
 

@@ -1,0 +1,220 @@
+"""The paper's experiments as benchmark suites, every method on identical pairs.
+
+Protocol (the paper's): a pair is built by a condition (:data:`equivreg.data.CONDITIONS`), the
+target rotated by a random axis and an angle uniform up to the column's maximum, then shifted by a
+random translation of half the cloud's RMS radius (methods that estimate translation must undo it;
+equivreg's is the centroids' offset). Suites:
+
+* ``modelnet-copies`` / ``-noise`` / ``-density`` / ``-resample``: ModelNet40 subset (156 shapes,
+  ``modelnet40_normal_resampled``, 1024 points); ``dataset="modelnet10"``: the ModelNet10 test split
+  (908 voxel grids, surfaces by marching cubes);
+* ``7scenes-resample``: one 7-Scenes frame sampled twice (1024 random points each);
+* ``7scenes-partial``: adjacent frames aligned by their poses, then rotated apart (supplement);
+* ``3dmatch``: 3DMatch fragment pairs of ``gt.log``, aligned by the ground truth, then rotated apart;
+* ``ablation-neighbours``: kNN vs ball neighbourhoods (k = 20, the supplement's radius 0.2 in the
+  unit cube) with the same weights, on copies / noise / density at 180°.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from ..data.perturb import CONDITIONS, RegistrationPair, adjacent_frames_pair, aligned_pair
+from ..errors import InputError
+from .methods import DEFAULT_METHODS, METHODS, run_method
+from .metrics import modified_chamfer, rotation_errors, summarize, translation_errors
+
+__all__ = ["Case", "SUITES", "ANGLES", "data_root", "make_cases", "run_suite"]
+
+ANGLES = (0, 30, 60, 90, 120, 150, 180)
+SUITES = (
+    "modelnet-copies", "modelnet-noise", "modelnet-density", "modelnet-resample",
+    "7scenes-resample", "7scenes-partial", "3dmatch", "ablation-neighbours",
+)
+_CONDITION = {"copies": "copy", "noise": "noise", "density": "density", "resample": "resample"}
+#: The supplement's ball radius 0.2 in the unit cube, in equivreg's frame (RMS radius 0.5; a
+#: ModelNet shape in the unit cube has an RMS radius of about 0.35).
+BALL_RADIUS = 0.2 * 0.5 / 0.35
+_CHAMFER_POINTS = 2048
+
+
+@dataclass(frozen=True, eq=False)
+class Case:
+    pair: RegistrationPair  # target ≈ source @ R.T + t
+    max_angle: float
+    category: str | None
+    clean_source: np.ndarray  # [S, 3] the clean surface in the source frame (for the Chamfer metric)
+    condition: str
+
+
+def data_root() -> Path:
+    """``$EQUIVREG_DATA`` or ``../shared/data`` beside the repository (or the working directory)."""
+    if os.environ.get("EQUIVREG_DATA"):
+        return Path(os.environ["EQUIVREG_DATA"])
+    for base in (Path.cwd(), Path(__file__).resolve().parents[3]):
+        if (base / ".." / "shared" / "data").is_dir():
+            return (base / ".." / "shared" / "data").resolve()
+    raise InputError("no data folder: set EQUIVREG_DATA to the folder holding modelnet40_normal_resampled_subset etc.")
+
+
+def _shift(pair: RegistrationPair, rng: np.random.Generator) -> RegistrationPair:
+    c = pair.target - pair.target.mean(axis=0)
+    d = rng.normal(size=3)
+    t = 0.5 * float(np.sqrt((c**2).sum(axis=1).mean())) * d / np.linalg.norm(d)
+    return RegistrationPair(pair.source, pair.target + t, pair.rotation, pair.translation + t, pair.condition, pair.meta)
+
+
+def _dense(points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    return points if len(points) <= _CHAMFER_POINTS else points[rng.choice(len(points), _CHAMFER_POINTS, replace=False)]
+
+
+def _shape_dataset(dataset: str):
+    from ..data.datasets import ModelNetResampledDataset, SourceDataset
+    from ..data.prepare import PrepareConfig
+
+    root = data_root()
+    if dataset == "modelnet40":
+        return ModelNetResampledDataset(root / "modelnet40_normal_resampled_subset", split="test"), "ModelNet40 subset (156 shapes, test list)"
+    if dataset == "modelnet10":
+        cfg = PrepareConfig(surface_points=10_000, query_points=1)
+        return SourceDataset(root / "modelnet10_voxels" / "modelnet10_vox32.npz", cfg, split="test"), "ModelNet10 test split (voxels 32³)"
+    raise InputError(f"unknown dataset {dataset!r}: modelnet40 or modelnet10")
+
+
+def _spread(n: int, limit: int | None) -> list[int]:
+    if limit is None or limit >= n:
+        return list(range(n))
+    return [int(i) for i in np.linspace(0, n - 1, limit).round()]
+
+
+def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = None, dataset: str = "modelnet40",
+               seed: int = 0) -> tuple[list[Case], str]:
+    """The pairs of a suite (``limit`` shapes/frames/fragment pairs, evenly spread) and its data label."""
+    rng = np.random.default_rng(seed)
+    cases: list[Case] = []
+    if suite.startswith("modelnet-") or suite == "ablation-neighbours":
+        shapes, label = _shape_dataset(dataset)
+        conditions = ["copy", "noise", "density"] if suite == "ablation-neighbours" else [_CONDITION[suite.split("-", 1)[1]]]
+        angle_list = (180.0,) if suite == "ablation-neighbours" else angles
+        for i in _spread(len(shapes), limit):
+            rec = shapes[i]
+            for cond in conditions:
+                for angle in angle_list:
+                    pair = _shift(CONDITIONS[cond](rec.surface, rng, float(angle)), rng)
+                    cases.append(Case(pair, float(angle), rec.category, _dense(rec.surface, rng), cond))
+        return cases, label
+    root = data_root()
+    if suite.startswith("7scenes"):
+        from ..data.scans import SevenScenesSequence
+
+        seq = SevenScenesSequence(root / "7scenes_redkitchen_seq01")
+        label = f"7-Scenes redkitchen seq-01 ({len(seq.frames)} frames)"
+        frames = [seq.frames[i] for i in _spread(len(seq.frames) - 1, limit)]
+        for f in frames:
+            for angle in angles:
+                if suite == "7scenes-resample":
+                    pts = seq.points(f, stride=2)
+                    pair = CONDITIONS["resample"](pts, rng, float(angle))
+                    clean = _dense(pts, rng)
+                else:
+                    pair = adjacent_frames_pair(seq, f, f + 1, rng, max_angle_deg=float(angle), stride=2)
+                    clean = _dense(pair.source, rng)
+                cases.append(Case(_shift(pair, rng), float(angle), None, clean, suite.split("-")[1]))
+        return cases, label
+    if suite == "3dmatch":
+        from ..data.scans import ThreeDMatchScene
+
+        scenes = [ThreeDMatchScene(p) for p in sorted((root / "3dmatch").iterdir()) if p.is_dir()]
+        pairs = [(scene, fp) for scene in scenes for fp in scene.gt_pairs()]
+        label = f"3DMatch fragments of {len(scenes)} scenes ({len(pairs)} ground-truth pairs)"
+        for k in _spread(len(pairs), limit):
+            scene, fp = pairs[k]
+            src = fp.apply(scene.fragment(fp.j)) if hasattr(fp, "apply") else scene.fragment(fp.j)
+            tgt = scene.fragment(fp.i)
+            for angle in angles:
+                pair = aligned_pair(src, tgt, rng, max_angle_deg=float(angle), condition="3dmatch")
+                cases.append(Case(_shift(pair, rng), float(angle), scene.name, _dense(pair.source, rng), "3dmatch"))
+        return cases, label
+    raise InputError(f"unknown suite {suite!r}: choose from {', '.join(SUITES)} (or all, speed)")
+
+
+def _evaluate(cases: list[Case], transforms: list[np.ndarray], rng: np.random.Generator) -> list[dict[str, float]]:
+    out = []
+    for case, T in zip(cases, transforms):
+        p = case.pair
+        R, t = T[:3, :3], T[:3, 3]
+        clean_in_target = case.clean_source @ p.rotation.T + p.translation
+        out.append({
+            "rot": float(rotation_errors(R[None], p.rotation[None])[0]),
+            "trans": float(translation_errors(t, p.translation)),
+            "chamfer": modified_chamfer(p.source @ R.T + t, _dense(p.target, rng), clean_in_target),
+        })
+    return out
+
+
+def _method_opts(method: str, weights: str | None, seed: int) -> tuple[str, dict]:
+    """``equivreg(knn)`` / ``equivreg(ball)`` are the ablation's variants of ``equivreg``."""
+    if method in ("equivreg(knn)", "equivreg(ball)"):
+        import warnings
+
+        from ..models import UntrainedModelWarning, load_model
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UntrainedModelWarning)
+            model = load_model(weights)
+        if method == "equivreg(ball)":
+            model.encoder.edge.radius = BALL_RADIUS
+        return "equivreg", {"model": model, "seed": seed}
+    if method not in METHODS:
+        raise InputError(f"unknown method {method!r}: choose from {', '.join(METHODS)}")
+    return method, {"model": weights, "seed": seed}
+
+
+def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tuple[float, ...] = ANGLES,
+              limit: int | None = None, weights: str | None = None, dataset: str = "modelnet40", seed: int = 0,
+              progress: bool = True) -> dict[str, Any]:
+    """Run one suite: ``{"suite", "dataset", "results": [...], "per_class": {...}}`` (the JSON layout)."""
+    if methods is None:
+        methods = ("equivreg(knn)", "equivreg(ball)") if suite == "ablation-neighbours" else DEFAULT_METHODS
+    cases, label = make_cases(suite, tuple(angles), limit=limit, dataset=dataset, seed=seed)
+    if not cases:
+        raise InputError(f"{suite}: no pairs (check --limit and the data)")
+    rng = np.random.default_rng(seed + 1)
+    results, per_class = [], {}
+    bar = tqdm(total=len(methods) * len(cases), desc=suite, unit="pair", disable=None if progress else True)
+    with bar:
+        for method in methods:
+            name, opts = _method_opts(method, weights, seed)
+            pairs = [(c.pair.source, c.pair.target) for c in cases]
+            if METHODS[name].batched:
+                transforms, sec = run_method(name, pairs, opts)
+                bar.update(len(pairs))
+            else:
+                transforms, total = [], 0.0
+                for pr in pairs:
+                    T, s = run_method(name, [pr], opts)
+                    transforms.append(T[0])
+                    total += s
+                    bar.update()
+                sec = total / len(pairs)
+            scores = _evaluate(cases, transforms, rng)
+            groups: dict[tuple, list[int]] = defaultdict(list)
+            for k, c in enumerate(cases):
+                groups[(c.condition, c.max_angle)].append(k)
+            for (cond, angle), idx in sorted(groups.items(), key=lambda g: (g[0][0], g[0][1])):
+                rec = summarize([scores[k]["rot"] for k in idx], [scores[k]["trans"] for k in idx], [scores[k]["chamfer"] for k in idx])
+                results.append({"method": method, "max_angle": angle, "condition": cond, **rec, "seconds_per_pair": sec})
+            classes: dict[str, list[float]] = defaultdict(list)
+            for k, c in enumerate(cases):
+                if c.category and c.max_angle == max(angles):
+                    classes[c.category].append(scores[k]["rot"])
+            if classes:
+                per_class[method] = {cat: float(np.mean(v)) for cat, v in sorted(classes.items())}
+    return {"suite": suite, "dataset": label, "results": results, "per_class": per_class}

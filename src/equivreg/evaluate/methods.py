@@ -1,0 +1,144 @@
+"""Registration methods compared on identical pairs: equivreg and the classical baselines (Open3D).
+
+Every method maps ``(source [N, 3], target [M, 3])`` to a 4x4 transform with target ≈ T·source.
+Parameters of the classical methods are set once from the target's point spacing ``d̄``
+(:func:`~equivreg.refine.point_spacing`), so one setting fits ModelNet shapes and metric scans alike
+(tuned once on ModelNet40 noisy copies at 180°, then frozen):
+
+==================  ==========================================================================
+``icp``             point-to-point ICP from the identity, threshold 0.5 × the cloud's RMS radius
+``icp-plane``       point-to-plane ICP from the identity, same threshold, normals radius 4 d̄
+``fpfh-ransac``     FPFH (normals radius 4 d̄, feature radius 10 d̄, 100 neighbours), RANSAC on
+                    mutual feature matches, 3-point samples, inlier distance 3 d̄, edge-length
+                    and distance checkers, 100 000 iterations, confidence 0.999
+``fgr``             Fast Global Registration on the same FPFH features, maximum correspondence
+                    distance 3 d̄
+``fpfh-ransac+icp`` ``fpfh-ransac`` refined by point-to-plane ICP (threshold 3 d̄)
+``pca``             principal axes of both clouds, signs fixed by the third moment along each axis
+``equivreg``        the closed-form feature alignment (batched, one forward pass per point count)
+``equivreg+icp``    ``equivreg`` refined by point-to-plane ICP (threshold 3 d̄)
+==================  ==========================================================================
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..refine import icp, point_spacing, refine_icp
+
+__all__ = ["Method", "METHODS", "DEFAULT_METHODS", "run_method"]
+
+Pair = tuple[np.ndarray, np.ndarray]
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    run: Callable[[Sequence[Pair], dict], list[np.ndarray]]  # pairs, options -> 4x4 transforms
+    batched: bool = False
+
+
+def _rms(points: np.ndarray) -> float:
+    return float(np.sqrt(((points - points.mean(axis=0)) ** 2).sum(axis=1).mean()))
+
+
+def _per_pair(fn: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> Callable[[Sequence[Pair], dict], list[np.ndarray]]:
+    return lambda pairs, opts: [fn(s, t) for s, t in pairs]
+
+
+def _icp_from_identity(method: str) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    return lambda s, t: icp(s, t, None, method=method, threshold=0.5 * _rms(t), max_iterations=100)
+
+
+def _fpfh(points: np.ndarray, d: float):
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4.0 * d, max_nn=30))
+    feat = o3d.pipelines.registration.compute_fpfh_feature(pc, o3d.geometry.KDTreeSearchParamHybrid(radius=10.0 * d, max_nn=100))
+    return pc, feat
+
+
+def fpfh_ransac(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    d = point_spacing(target)
+    (ps, fs), (pt, ft) = _fpfh(source, d), _fpfh(target, d)
+    result = reg.registration_ransac_based_on_feature_matching(
+        ps, pt, fs, ft, True, 3.0 * d, reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(3.0 * d)],
+        reg.RANSACConvergenceCriteria(100_000, 0.999),
+    )
+    return np.asarray(result.transformation)
+
+
+def fgr(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    d = point_spacing(target)
+    (ps, fs), (pt, ft) = _fpfh(source, d), _fpfh(target, d)
+    result = reg.registration_fgr_based_on_feature_matching(ps, pt, fs, ft, reg.FastGlobalRegistrationOption(maximum_correspondence_distance=3.0 * d))
+    return np.asarray(result.transformation)
+
+
+def _principal_frame(points: np.ndarray) -> np.ndarray:
+    """Columns: principal axes, each signed so that the third moment along it is positive."""
+    c = points - points.mean(axis=0)
+    _, vecs = np.linalg.eigh(c.T @ c)
+    axes = vecs[:, ::-1].copy()  # descending variance
+    for i in range(2):
+        if ((c @ axes[:, i]) ** 3).sum() < 0:
+            axes[:, i] *= -1
+    axes[:, 2] = np.cross(axes[:, 0], axes[:, 1])
+    return axes
+
+
+def pca(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    R = _principal_frame(target) @ _principal_frame(source).T
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, target.mean(axis=0) - R @ source.mean(axis=0)
+    return T
+
+
+def _equivreg(pairs: Sequence[Pair], opts: dict) -> list[np.ndarray]:
+    from ..registration import register_many
+
+    results = register_many(list(pairs), model=opts.get("model"), points=opts.get("points", 1024), seed=opts.get("seed", 0))
+    return [r.transform for r in results]
+
+
+def _equivreg_icp(pairs: Sequence[Pair], opts: dict) -> list[np.ndarray]:
+    return [refine_icp(s, t, T) for (s, t), T in zip(pairs, _equivreg(pairs, opts))]
+
+
+def _then_icp(fn: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    return lambda s, t: refine_icp(s, t, fn(s, t))
+
+
+METHODS: dict[str, Method] = {
+    "equivreg": Method("equivreg", _equivreg, batched=True),
+    "equivreg+icp": Method("equivreg+icp", _equivreg_icp, batched=True),
+    "icp": Method("icp", _per_pair(_icp_from_identity("point-to-point"))),
+    "icp-plane": Method("icp-plane", _per_pair(_icp_from_identity("point-to-plane"))),
+    "fpfh-ransac": Method("fpfh-ransac", _per_pair(fpfh_ransac)),
+    "fgr": Method("fgr", _per_pair(fgr)),
+    "fpfh-ransac+icp": Method("fpfh-ransac+icp", _per_pair(_then_icp(fpfh_ransac))),
+    "pca": Method("pca", _per_pair(pca)),
+}
+DEFAULT_METHODS = ("equivreg", "equivreg+icp", "icp", "icp-plane", "fpfh-ransac", "fgr", "fpfh-ransac+icp", "pca")
+
+
+def run_method(name: str, pairs: Sequence[Pair], opts: dict) -> tuple[list[np.ndarray], float]:
+    """Transforms for every pair, and the wall time per pair."""
+    import open3d as o3d
+
+    o3d.utility.random.seed(opts.get("seed", 0))  # RANSAC is randomised: the same draw every run
+    start = time.perf_counter()
+    transforms = METHODS[name].run(pairs, opts)
+    return transforms, (time.perf_counter() - start) / max(1, len(pairs))

@@ -1,0 +1,58 @@
+"""Local refinement of a global estimate: point-to-plane ICP (Open3D) started from it."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = ["point_spacing", "icp", "refine_icp"]
+
+
+def point_spacing(points: np.ndarray, sample: int = 2048, seed: int = 0) -> float:
+    """Median distance from a point to its nearest neighbour ``d̄`` (on up to ``sample`` points):
+    the scale that ICP thresholds and feature radii are set from, so they fit clouds of any size."""
+    rng = np.random.default_rng(seed)
+    sub = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
+    d, _ = cKDTree(points).query(sub, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def _cloud(points: np.ndarray, spacing: float, normals: bool):
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
+    if normals:
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4.0 * spacing, max_nn=30))
+    return pc
+
+
+def icp(
+    source: np.ndarray,
+    target: np.ndarray,
+    init: np.ndarray | None = None,
+    *,
+    method: str = "point-to-plane",
+    threshold: float | None = None,
+    max_iterations: int = 50,
+) -> np.ndarray:
+    """ICP (Open3D) from ``init`` (4x4, default identity): the refined 4x4 transform, target ≈ T·source.
+
+    ``threshold`` (the correspondence distance) defaults to 3 d̄ of the target (:func:`point_spacing`).
+    """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    d = point_spacing(target)
+    thr = 3.0 * d if threshold is None else threshold
+    est = reg.TransformationEstimationPointToPlane() if method == "point-to-plane" else reg.TransformationEstimationPointToPoint()
+    result = reg.registration_icp(
+        _cloud(source, d, False), _cloud(target, d, method == "point-to-plane"), thr,
+        np.eye(4) if init is None else np.asarray(init, dtype=np.float64), est,
+        reg.ICPConvergenceCriteria(max_iteration=max_iterations),
+    )
+    return np.asarray(result.transformation)
+
+
+def refine_icp(source: np.ndarray, target: np.ndarray, transform: np.ndarray) -> np.ndarray:
+    """Point-to-plane ICP started from a global estimate ``transform`` (4x4)."""
+    return icp(source, target, transform, method="point-to-plane")
