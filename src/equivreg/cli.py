@@ -84,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     reg.add_argument("--pairs", metavar="PAIRS.csv", help="register every row of a CSV with columns source,target (batched)")
     reg.add_argument("--output", metavar="ALIGNED.ply", help="write the source, moved onto the target, as a PLY file")
     reg.add_argument("--json", action="store_true", help="print JSON (one object per pair and line) instead of text")
+    reg.add_argument("--refine", choices=("icp",), help="refine the global estimate with point-to-plane ICP (local, on all points)")
     _add_model_options(reg)
 
     prep = sub.add_parser(
@@ -122,6 +123,26 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--config", required=True, metavar="FILE|NAME", help="TOML or YAML config, or a shipped config name")
     tr.add_argument("--run-dir", metavar="DIR", help="override the config's run_dir")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    bench = sub.add_parser(
+        "benchmark",
+        help="run the paper's experiments with the baselines on identical pairs; tables, JSON, plots",
+        description="Run a suite: modelnet-copies, modelnet-noise, modelnet-density, modelnet-resample (ModelNet40 "
+        "subset; --dataset modelnet10 for the ModelNet10 test split), 7scenes-resample, 7scenes-partial, 3dmatch, "
+        "ablation-neighbours (kNN vs ball), speed, or all (every suite; writes docs/results.md with the plots). "
+        "Pairs follow the paper's protocol: random axis, angle uniform up to each column's maximum, plus a random "
+        "translation. Data: $EQUIVREG_DATA or ../shared/data.",
+    )
+    bench.add_argument("suite", help="a suite name, speed, or all")
+    bench.add_argument("--methods", help="comma-separated (default: all): " + "equivreg, equivreg+icp, icp, icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, pca")
+    bench.add_argument("--angles", default="0,30,60,90,120,150,180", help="max initial angles (default 0,30,...,180)")
+    bench.add_argument("--limit", type=int, help="shapes / frames / fragment pairs per suite (evenly spread; default all)")
+    bench.add_argument("--weights", default="default", metavar="NAME|PATH", help=WEIGHTS_HELP)
+    bench.add_argument("--dataset", default="modelnet40", choices=("modelnet40", "modelnet10"), help="for the modelnet suites")
+    bench.add_argument("--json", metavar="OUT", help="write the results as JSON")
+    bench.add_argument("--plot", metavar="OUT.png", help="plot error against max angle per method")
+    bench.add_argument("--out", default="docs", help="for 'all': where results.md, plots/ and json/ go (default docs)")
+    bench.add_argument("--seed", type=int, default=0)
 
     demo = sub.add_parser(
         "demo",
@@ -202,6 +223,7 @@ def _cmd_register(args: argparse.Namespace) -> int:
         seed=args.seed,
         names=files,
         progress=many,
+        refine=args.refine,
     )
     per_pair = (time.perf_counter() - start) / len(files)
     for res in results:
@@ -252,6 +274,60 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_benchmark(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .evaluate import SUITES, format_quoted, format_speed, format_suite, plot_suite, results_page, run_speed, run_suite, write_json
+
+    methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else None
+    try:
+        angles = tuple(float(a) for a in args.angles.split(","))
+    except ValueError:
+        raise InputError(f"--angles must be numbers separated by commas, got {args.angles!r}") from None
+    if any(not 0 <= a <= 180 for a in angles):
+        raise InputError("--angles must lie in [0, 180]")
+    if args.limit is not None and args.limit < 1:
+        raise InputError(f"--limit must be positive, got {args.limit}")
+    weights = None if args.weights == "default" else args.weights
+
+    def one(suite: str) -> dict:
+        if suite == "speed":
+            return run_speed(methods=methods, pairs=args.limit or 32, weights=weights, seed=args.seed)
+        return run_suite(suite, methods=methods, angles=angles, limit=args.limit, weights=weights, dataset=args.dataset, seed=args.seed)
+
+    if args.suite == "all":
+        out = Path(args.out)
+        (out / "plots").mkdir(parents=True, exist_ok=True)
+        (out / "json").mkdir(parents=True, exist_ok=True)
+        results, plots = [], {}
+        for suite in (*SUITES, "speed"):
+            res = one(suite)
+            write_json(res, out / "json" / f"{suite}.json")
+            if suite not in ("speed", "ablation-neighbours"):
+                plot_suite(res, out / "plots" / f"{suite}.png")
+                plots[suite] = f"plots/{suite}.png"
+            results.append(res)
+            print(format_speed(res) if suite == "speed" else format_suite(res), end="\n\n", flush=True)
+        command = "equivreg benchmark all" + "".join(
+            f" --{k} {v}" for k, v in (("limit", args.limit), ("methods", args.methods), ("weights", args.weights if weights else None)) if v
+        )
+        (out / "results.md").write_text(results_page(results, weights=load_model(weights).name, command=command, plots=plots))
+        print(f"results page written to {out / 'results.md'}")
+        return 0
+    if args.suite not in (*SUITES, "speed"):
+        raise InputError(f"unknown suite {args.suite!r}: choose from {', '.join((*SUITES, 'speed', 'all'))}")
+    res = one(args.suite)
+    print(format_speed(res) if args.suite == "speed" else format_suite(res))
+    quoted = format_quoted(args.suite)
+    if quoted:
+        print("\n" + quoted)
+    if args.json:
+        write_json(res, args.json)
+    if args.plot and args.suite != "speed":
+        plot_suite(res, args.plot)
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import format_demo, run_demo
 
@@ -281,7 +357,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     warnings.showwarning = _showwarning
     warnings.simplefilter("once", UntrainedModelWarning)
     try:
-        commands = {"register": _cmd_register, "prepare": _cmd_prepare, "train": _cmd_train, "demo": _cmd_demo}
+        commands = {"register": _cmd_register, "prepare": _cmd_prepare, "train": _cmd_train, "benchmark": _cmd_benchmark, "demo": _cmd_demo}
         return commands[args.command](args)
     except EquivregError as exc:
         print(f"equivreg: error: {exc}", file=sys.stderr)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from collections import defaultdict
@@ -139,6 +140,7 @@ def register_many(
     device: str | torch.device = "cpu",
     names: Sequence[tuple[str, str]] | None = None,
     progress: bool = False,
+    refine: Literal["icp"] | None = None,
 ) -> list[RegistrationResult]:
     """Register many ``(source, target)`` pairs, encoding clouds in batches; results in input order.
 
@@ -159,11 +161,16 @@ def register_many(
         names: ``(source, target)`` labels for messages and results (default: the paths, or
             ``source``/``target``).
         progress: show progress bars on stderr (when it is a terminal).
+        refine: ``"icp"`` refines each global estimate with point-to-plane ICP on every point (local:
+            it sharpens a good estimate, it cannot rescue a wrong one); the result's ``diagnostics``
+            keep the global estimate as ``global_rotation`` / ``global_translation``.
     """
     if not isinstance(model, EquivRegModel):
         model = load_model(model)
     if points is not None and points < 1:
         raise InputError(f"points must be positive, got {points}")
+    if refine not in (None, "icp"):
+        raise InputError(f"refine must be None or 'icp', got {refine!r}")
     if precision == "auto":
         precision = "float32" if model.trained else "float64"
     dtype = {"float32": torch.float32, "float64": torch.float64}.get(precision)
@@ -178,6 +185,7 @@ def register_many(
     # registering many scans against one model cloud costs one encoding of it.
     clouds: list[np.ndarray] = []  # normalised, subsampled
     centroids: list[np.ndarray] = []  # of every point: the translation's best estimate
+    originals: list[np.ndarray] = []  # every point, kept only for refinement
     slots: dict[object, int] = {}
     pair_slots: list[tuple[int, int]] = []
     labels: list[tuple[str, str]] = []
@@ -191,6 +199,8 @@ def register_many(
                 pts = as_points(cloud, name, min_points=min_points, seed=seed)
                 slots[key] = len(clouds)
                 centroids.append(pts.mean(axis=0))
+                if refine:
+                    originals.append(pts)
                 clouds.append(normalize_cloud(_subsample(pts, points, sampling, rng))[0])
             ends.append(slots[key])
             pair_labels.append(name)
@@ -219,28 +229,37 @@ def register_many(
         q_tgt = torch.stack([features[b] for _, b in pair_slots])
         alignment = model.align(q_src, q_tgt)
         resid = (q_tgt - q_src @ alignment.rotation.transpose(-1, -2)).norm(dim=(-1, -2)) / q_tgt.norm(dim=(-1, -2)).clamp_min(1e-300)
-    seconds = (time.perf_counter() - start) / len(pairs)
-
     results = []
     for i, (a, b) in enumerate(pair_slots):
         R = alignment.rotation[i].numpy()
         c_src, c_tgt = centroids[a], centroids[b]
         s = alignment.singular_values[i].numpy()
         confidence = float((s[1] + s[2]) / (2.0 * s[0])) if s[0] > 0 else 0.0
+        t = c_tgt - R @ c_src
+        diagnostics = {"model": model.name, "points": [len(clouds[a]), len(clouds[b])]}
+        if refine:
+            from .refine import refine_icp
+
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R, t
+            T = refine_icp(originals[a], originals[b], T)
+            diagnostics |= {"global_rotation": R.tolist(), "global_translation": t.tolist(), "refine": "icp"}
+            R, t = T[:3, :3].copy(), T[:3, 3].copy()
         results.append(
             RegistrationResult(
                 rotation=R,
-                translation=c_tgt - R @ c_src,
+                translation=t,
                 singular_values=s,
                 confidence=confidence,
                 residual=float(resid[i]),
-                seconds=seconds,
+                seconds=0.0,
                 source=labels[i][0],
                 target=labels[i][1],
-                diagnostics={"model": model.name, "points": [len(clouds[a]), len(clouds[b])]},
+                diagnostics=diagnostics,
             )
         )
-    return results
+    seconds = (time.perf_counter() - start) / len(pairs)  # everything, refinement included
+    return [dataclasses.replace(r, seconds=seconds) for r in results]
 
 
 def register(source: CloudLike, target: CloudLike, **kwargs: Any) -> RegistrationResult:

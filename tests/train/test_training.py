@@ -1,6 +1,7 @@
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
@@ -172,10 +173,15 @@ def test_ddp_two_cpu_processes_stay_in_sync(tmp_path):
         dist.destroy_process_group()
     """))
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517", str(script)],
-        cwd=REPO, check=True, env=env, timeout=300, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    with socket.socket() as sock:  # a free port for the rendezvous
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    proc = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+         "--master_port", str(port), str(script)],
+        cwd=REPO, env=env, timeout=300, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )
+    assert proc.returncode == 0, proc.stderr[-3000:]
     sums = json.loads((tmp_path / "sums.json").read_text())
     assert len(sums) == 2 and sums[0] == sums[1]  # identical parameters after DDP steps
     assert torch.load(tmp_path / "run" / "last.pt", weights_only=True)["step"] == 8

@@ -31,7 +31,7 @@ from ..errors import InputError
 from .methods import DEFAULT_METHODS, METHODS, run_method
 from .metrics import modified_chamfer, rotation_errors, summarize, translation_errors
 
-__all__ = ["Case", "SUITES", "ANGLES", "data_root", "make_cases", "run_suite"]
+__all__ = ["Case", "SUITES", "ANGLES", "data_root", "make_cases", "run_suite", "run_speed"]
 
 ANGLES = (0, 30, 60, 90, 120, 150, 180)
 SUITES = (
@@ -136,7 +136,7 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
         label = f"3DMatch fragments of {len(scenes)} scenes ({len(pairs)} ground-truth pairs)"
         for k in _spread(len(pairs), limit):
             scene, fp = pairs[k]
-            src = fp.apply(scene.fragment(fp.j)) if hasattr(fp, "apply") else scene.fragment(fp.j)
+            src = fp.apply(scene.fragment(fp.j))  # fragment j in fragment i's frame
             tgt = scene.fragment(fp.i)
             for angle in angles:
                 pair = aligned_pair(src, tgt, rng, max_angle_deg=float(angle), condition="3dmatch")
@@ -160,21 +160,23 @@ def _evaluate(cases: list[Case], transforms: list[np.ndarray], rng: np.random.Ge
 
 
 def _method_opts(method: str, weights: str | None, seed: int) -> tuple[str, dict]:
-    """``equivreg(knn)`` / ``equivreg(ball)`` are the ablation's variants of ``equivreg``."""
-    if method in ("equivreg(knn)", "equivreg(ball)"):
-        import warnings
-
-        from ..models import UntrainedModelWarning, load_model
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UntrainedModelWarning)
-            model = load_model(weights)
-        if method == "equivreg(ball)":
-            model.encoder.edge.radius = BALL_RADIUS
-        return "equivreg", {"model": model, "seed": seed}
-    if method not in METHODS:
+    """The method to run and its options. equivreg's model is loaded here, once, outside the
+    timings; ``equivreg(knn)`` / ``equivreg(ball)`` are the ablation's two neighbourhoods."""
+    name = "equivreg" if method in ("equivreg(knn)", "equivreg(ball)") else method
+    if name not in METHODS:
         raise InputError(f"unknown method {method!r}: choose from {', '.join(METHODS)}")
-    return method, {"model": weights, "seed": seed}
+    if not name.startswith("equivreg"):
+        return name, {"seed": seed}
+    import warnings
+
+    from ..models import UntrainedModelWarning, load_model
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UntrainedModelWarning)
+        model = load_model(weights)
+    if method == "equivreg(ball)":
+        model.encoder.edge.radius = BALL_RADIUS
+    return name, {"model": model, "seed": seed}
 
 
 def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tuple[float, ...] = ANGLES,
@@ -218,3 +220,20 @@ def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tup
             if classes:
                 per_class[method] = {cat: float(np.mean(v)) for cat, v in sorted(classes.items())}
     return {"suite": suite, "dataset": label, "results": results, "per_class": per_class}
+
+
+def run_speed(*, methods: tuple[str, ...] | None = None, pairs: int = 32, weights: str | None = None, seed: int = 0,
+              progress: bool = True) -> dict[str, Any]:
+    """Seconds for one pair alone, and pairs per second over ``pairs`` pairs (batched where the method
+    batches), per method, in one run on ModelNet40 noisy pairs at 180° (1024 points)."""
+    methods = methods or DEFAULT_METHODS
+    cases, label = make_cases("modelnet-noise", (180.0,), limit=pairs, seed=seed)
+    data = [(c.pair.source, c.pair.target) for c in cases]
+    rows = []
+    for method in tqdm(methods, desc="speed", unit="method", disable=None if progress else True):
+        name, opts = _method_opts(method, weights, seed)
+        run_method(name, data[:1], opts)  # warm-up
+        _, single = run_method(name, data[:1], opts)
+        _, per_pair = run_method(name, data, opts)
+        rows.append({"method": method, "seconds_single": single, "pairs_per_s_batched": 1.0 / per_pair, "n": len(data)})
+    return {"suite": "speed", "dataset": f"{label}, modelnet-noise pairs at 180°", "results": rows}

@@ -21,7 +21,7 @@ def rotation_errors(R_est: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
     >>> rotation_errors(np.stack([np.eye(3), Rz]), np.stack([np.eye(3), np.eye(3)])).round(6).tolist()
     [0.0, 90.0]
     """
-    return rotation_error_deg(torch.as_tensor(np.asarray(R_est, dtype=np.float64)), torch.as_tensor(np.asarray(R_gt, dtype=np.float64))).numpy()
+    return rotation_error_deg(torch.tensor(np.asarray(R_est, dtype=np.float64)), torch.tensor(np.asarray(R_gt, dtype=np.float64))).numpy()
 
 
 def translation_errors(t_est: np.ndarray, t_gt: np.ndarray) -> np.ndarray:

@@ -1,0 +1,153 @@
+"""Benchmark output: paper-style tables (rows methods, columns max angle), JSON, plots, the results page."""
+
+from __future__ import annotations
+
+import json
+import platform
+from collections import defaultdict
+from datetime import date
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = ["QUOTED", "format_suite", "format_speed", "format_quoted", "write_json", "plot_suite", "results_page"]
+
+#: Published numbers of the paper (mean rotation error in degrees, max angle 0, 30, ..., 180), QUOTED:
+#: these methods have no usable weights here, so they did not run on our pairs.
+QUOTED: dict[str, dict[str, list[float]]] = {
+    "modelnet-copies": {
+        "PCRNet": [7.08, 9.50, 27.38, 68.22, 109.61, 129.29, 133.49],
+        "FMR": [0.00, 0.45, 5.29, 21.95, 42.26, 66.39, 79.43],
+        "RPM-Net": [0.26, 0.27, 0.42, 1.57, 2.85, 3.42, 4.02],
+        "DeepGMR": [0.02] * 7,
+        "paper (equivreg)": [0.02] * 7,
+    },
+    "modelnet-noise": {
+        "PCRNet": [7.21, 9.30, 27.40, 69.96, 108.43, 125.55, 132.40],
+        "FMR": [1.56, 2.01, 5.78, 19.95, 45.73, 67.65, 82.05],
+        "RPM-Net": [0.22, 0.24, 3.14, 23.14, 52.20, 84.31, 109.59],
+        "DeepGMR": [1.73, 1.74, 1.76, 1.77, 1.75, 1.74, 1.74],
+        "paper (equivreg)": [2.84, 2.95, 2.79, 3.58, 3.39, 3.40, 3.26],
+    },
+    "modelnet-density": {
+        "PCRNet": [7.37, 9.70, 27.04, 65.95, 109.22, 126.43, 130.37],
+        "FMR": [1.95, 2.71, 6.91, 23.75, 45.14, 66.97, 81.56],
+        "RPM-Net": [0.48, 0.52, 3.53, 23.60, 52.70, 84.07, 109.62],
+        "DeepGMR": [19.60, 19.50, 19.67, 19.98, 19.33, 19.24, 19.74],
+        "paper (equivreg)": [16.16, 15.20, 16.59, 15.74, 16.93, 17.16, 16.50],
+    },
+    "7scenes-resample": {
+        "FMR": [1.591, 1.605, 6.614, 19.829, 39.496, 68.463, 84.597],
+        "paper (equivreg)": [4.701, 4.319, 4.932, 6.070, 5.474, 5.189, 5.388],
+    },
+    "7scenes-partial": {
+        "FMR": [38.81, 42.42, 48.59, 62.43, 80.90, 80.28, 101.60],
+        "paper (equivreg)": [25.12, 24.04, 23.67, 24.25, 25.31, 24.32, 24.50],
+    },
+}
+QUOTED_ABLATION = {"k-nearest neighbours": [0.02, 3.26, 16.50], "random sampling in a ball": [3.35, 4.84, 13.23]}
+
+
+def _cell(x: float) -> str:
+    return f"{x:.2e}" if 0 < x < 0.01 else f"{x:.2f}"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def format_suite(res: dict[str, Any]) -> str:
+    """Markdown tables: mean error (rows methods, columns max angle or condition), then median,
+    recall at 5°, Chamfer, translation error and time at the largest column, then per class."""
+    by_method: dict[str, dict[Any, dict]] = defaultdict(dict)
+    ablation = res["suite"] == "ablation-neighbours"
+    for r in res["results"]:
+        by_method[r["method"]][r["condition"] if ablation else r["max_angle"]] = r
+    cols = sorted({c for m in by_method.values() for c in m}, key=lambda c: (str(c) if ablation else float(c)))
+    title = f"**{res['suite']}** — {res['dataset']}: mean rotation error (°) after registration"
+    head = ["method", *(str(c) if ablation else f"{c:g}" for c in cols)]
+    main = _table(head, [[m, *(_cell(v[c]["mean_deg"]) if c in v else "" for c in cols)] for m, v in by_method.items()])
+    last = cols[-1]
+    detail_head = ["method", "median (°)", "recall 1°", "recall 5°", "recall 10°", "Chamfer", "translation err.", "s/pair", "pairs"]
+    detail = _table(detail_head, [
+        [m, _cell(v[last]["median_deg"]), f"{v[last]['recall_1deg']:.2f}", f"{v[last]['recall_5deg']:.2f}", f"{v[last]['recall_10deg']:.2f}",
+         f"{v[last]['chamfer']:.2e}", f"{v[last]['translation_err']:.3g}", f"{v[last]['seconds_per_pair']:.4f}", str(v[last]["n"])]
+        for m, v in by_method.items() if last in v
+    ])
+    parts = [title, "", main, "", f"At {'condition ' + str(last) if ablation else f'max angle {last:g}°'}:", "", detail]
+    if res.get("per_class"):
+        classes = sorted({c for v in res["per_class"].values() for c in v})
+        methods = list(res["per_class"])
+        parts += ["", "Per class, mean rotation error (°) at the largest angle:", "",
+                  _table(["class", *methods], [[c, *(_cell(res["per_class"][m][c]) if c in res["per_class"][m] else "" for m in methods)] for c in classes])]
+    return "\n".join(parts)
+
+
+def format_speed(res: dict[str, Any]) -> str:
+    """The speed table: one pair alone, and batched throughput, per method (same run, same pairs)."""
+    rows = [[r["method"], f"{r['seconds_single'] * 1e3:.1f}", f"{r['pairs_per_s_batched']:.1f}", str(r["n"])] for r in res["results"]]
+    return f"**speed** — {res['dataset']}\n\n" + _table(["method", "ms for one pair", "pairs/s (batched)", "pairs"], rows)
+
+
+def format_quoted(suite: str) -> str:
+    """The paper's published numbers for the learned peers, labelled as quoted (not run here)."""
+    if suite == "ablation-neighbours":
+        rows = [[k, *(_cell(x) for x in v)] for k, v in QUOTED_ABLATION.items()]
+        return "Quoted from the paper's supplement (full ModelNet40, trained models; not run here):\n\n" + _table(["sampling", "noise-free", "noise", "density"], rows)
+    if suite not in QUOTED:
+        return ""
+    rows = [[k, *(_cell(x) for x in v)] for k, v in QUOTED[suite].items()]
+    return "Quoted from the paper (its full test sets and trained models; not run here):\n\n" + _table(["method", "0", "30", "60", "90", "120", "150", "180"], rows)
+
+
+def write_json(res: dict[str, Any], path: str | Path) -> None:
+    Path(path).write_text(json.dumps(res, indent=2))
+
+
+def plot_suite(res: dict[str, Any], path: str | Path) -> None:
+    """Mean rotation error against the max initial angle, one line per method (log scale)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    by_method: dict[str, list[tuple[float, float]]] = defaultdict(list)
+    for r in res["results"]:
+        by_method[r["method"]].append((r["max_angle"], r["mean_deg"]))
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    for m, pts in by_method.items():
+        pts.sort()
+        ax.plot([a for a, _ in pts], [max(e, 1e-6) for _, e in pts], marker="o", label=m)
+    ax.set_yscale("log")
+    ax.set_xlabel("max initial rotation angle (°)")
+    ax.set_ylabel("mean rotation error (°)")
+    ax.set_title(f"{res['suite']} — {res['dataset']}", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def results_page(results: list[dict[str, Any]], *, weights: str, command: str, plots: dict[str, str]) -> str:
+    """The whole results page (``docs/results.md``)."""
+    head = [
+        "# equivreg benchmark results",
+        "",
+        f"Generated by `{command}` on {date.today()} — {platform.machine()}, {torch.get_num_threads()} CPU threads, "
+        f"torch {torch.__version__}; weights `{weights}`. Every method ran on the same pairs; rotation errors are "
+        "isotropic (as RPM-Net), the Chamfer column is RPM-Net's modified Chamfer distance (insensitive to symmetric shapes).",
+        "",
+    ]
+    body = []
+    for res in results:
+        body += [f"## {res['suite']}", "", format_speed(res) if res["suite"] == "speed" else format_suite(res), ""]
+        if res["suite"] in plots:
+            body += [f"![{res['suite']}]({plots[res['suite']]})", ""]
+        quoted = format_quoted(res["suite"])
+        if quoted:
+            body += [quoted, ""]
+    return "\n".join(head + body)

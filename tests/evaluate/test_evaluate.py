@@ -1,0 +1,106 @@
+import json
+
+import numpy as np
+import pytest
+
+from equivreg.cli import main
+from equivreg.evaluate import METHODS, SUITES, make_cases, modified_chamfer, rotation_errors, run_suite, summarize, translation_errors
+from equivreg.evaluate.methods import pca, run_method
+from equivreg.evaluate.report import format_suite
+
+
+def rot_z(deg):
+    a = np.radians(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+
+
+def test_metrics_against_hand_computed_cases():
+    errs = rotation_errors(np.stack([rot_z(10), rot_z(179.9), np.eye(3)]), np.stack([np.eye(3), np.eye(3), np.eye(3)]))
+    assert np.allclose(errs, [10.0, 179.9, 0.0], atol=1e-9)
+    assert np.allclose(translation_errors(np.array([[3.0, 4, 0]]), np.zeros((1, 3))), [5.0])
+    s = summarize([0.5, 2.0, 7.0, 30.0], [0.0, 1.0, 0.0, 1.0], [0.1, 0.1, 0.1, 0.5])
+    assert s == {"mean_deg": 9.875, "median_deg": 4.5, "recall_1deg": 0.25, "recall_5deg": 0.5, "recall_10deg": 0.75,
+                 "translation_err": 0.5, "chamfer": 0.2, "n": 4}
+    # Chamfer: a symmetric shape turned onto itself scores 0 though its rotation error is 90°
+    square = np.array([[1.0, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]])
+    assert modified_chamfer(square @ rot_z(90).T, square, square) == pytest.approx(0.0, abs=1e-24)
+    assert modified_chamfer(square + [0, 0, 1.0], square, square) == pytest.approx(1.0)
+
+
+def test_pca_baseline_recovers_an_asymmetric_rotation():
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(500, 3)) * [3.0, 2.0, 1.0]
+    p[:, 0] += 0.5 * p[:, 1] ** 2  # skewed along the axes: the signs are determined
+    R = rot_z(150) @ np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+    T = pca(p, p @ R.T + 2.0)
+    assert rotation_errors(T[None, :3, :3], R[None])[0] < 1.0
+    assert np.allclose(T[:3, 3], 2.0, atol=1e-9)  # centroids: t = mean(target) − R·mean(source)
+
+
+@pytest.mark.parametrize("name", sorted(METHODS))
+def test_every_method_runs_and_is_good_on_an_easy_pair(name):
+    rng = np.random.default_rng(1)
+    p = rng.normal(size=(400, 3)) * [1.0, 0.6, 0.3]
+    p[:, 0] += 0.4 * p[:, 1] ** 2
+    R = rot_z(10)
+    transforms, sec = run_method(name, [(p, p @ R.T + [0.05, 0, 0])], {"model": "init:tiny"})
+    assert transforms[0].shape == (4, 4) and sec > 0
+    assert rotation_errors(transforms[0][None, :3, :3], R[None])[0] < 5.0  # 10° from a copy: all succeed
+
+
+@pytest.mark.parametrize("suite", SUITES)
+def test_every_suite_runs_on_a_tiny_subset(suite, shared_data):
+    res = run_suite(suite, methods=None if suite == "ablation-neighbours" else ("equivreg", "pca"), angles=(0.0, 180.0),
+                    limit=1, weights="init:tiny", progress=False)
+    assert res["suite"] == suite and res["dataset"] and res["results"]
+    for r in res["results"]:
+        assert set(r) >= {"method", "max_angle", "mean_deg", "median_deg", "recall_1deg", "recall_5deg", "recall_10deg",
+                          "translation_err", "chamfer", "seconds_per_pair", "n"}
+    assert "mean rotation error" in format_suite(res)
+
+
+def test_pairs_are_identical_for_every_method_and_follow_the_protocol(shared_data):
+    a, _ = make_cases("modelnet-noise", (30.0,), limit=3, seed=5)
+    b, _ = make_cases("modelnet-noise", (30.0,), limit=3, seed=5)
+    assert all(np.array_equal(x.pair.target, y.pair.target) for x, y in zip(a, b))
+    errs = rotation_errors(np.stack([c.pair.rotation for c in a]), np.stack([np.eye(3)] * len(a)))
+    assert (errs <= 30.0 + 1e-9).all()
+    assert all(np.linalg.norm(c.pair.translation) > 0 for c in a)  # shifted too
+
+
+def test_benchmark_cli(tmp_path, shared_data, capsys):
+    args = ["benchmark", "modelnet-copies", "--methods", "equivreg,pca", "--angles", "0,180", "--limit", "2", "--weights", "init:tiny",
+            "--json", str(tmp_path / "r.json"), "--plot", str(tmp_path / "r.png")]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "| equivreg |" in out and "Quoted from the paper" in out
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert res["suite"] == "modelnet-copies" and {r["method"] for r in res["results"]} == {"equivreg", "pca"}
+    copies = [r for r in res["results"] if r["method"] == "equivreg"]
+    assert max(r["mean_deg"] for r in copies) < 1e-3  # rotated copies: exact at any angle
+    assert (tmp_path / "r.png").stat().st_size > 1000
+    assert main(["benchmark", "nonsense"]) == 2 and "unknown suite" in capsys.readouterr().err
+    assert main(["benchmark", "modelnet-copies", "--angles", "0,200"]) == 2
+    assert main(["benchmark", "modelnet-copies", "--methods", "magic", "--limit", "1"]) == 2
+
+
+def test_benchmark_all_writes_the_results_page(tmp_path, shared_data, capsys):
+    out = tmp_path / "docs"
+    assert main(["benchmark", "all", "--methods", "pca", "--angles", "180", "--limit", "1", "--weights", "init:tiny", "--out", str(out)]) == 0
+    page = (out / "results.md").read_text()
+    for suite in (*SUITES, "speed"):
+        assert f"## {suite}" in page and (out / "json" / f"{suite}.json").is_file()
+    assert "Generated by `equivreg benchmark all --limit 1 --methods pca" in page
+    assert (out / "plots" / "modelnet-noise.png").is_file()
+
+
+def test_register_refine_icp(tmp_path, capsys):
+    rng = np.random.default_rng(2)
+    p = rng.normal(size=(600, 3)) * [1.0, 0.6, 0.3]
+    p[:, 0] += 0.4 * p[:, 1] ** 2
+    R = rot_z(40)
+    np.save(tmp_path / "s.npy", p)
+    np.save(tmp_path / "t.npy", (p + 0.002 * rng.normal(size=p.shape)) @ R.T)
+    assert main(["register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--refine", "icp", "--json", "--weights", "init:tiny"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rotation_errors(np.asarray(rec["rotation"])[None], R[None])[0] < 0.5
