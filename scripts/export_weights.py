@@ -27,7 +27,7 @@ def main() -> None:
     p.add_argument("run_dir", type=Path)
     p.add_argument("name")
     p.add_argument("--checkpoint", default="best.pt")
-    p.add_argument("--command", default=None, help="the command that made the run (for the card)")
+    p.add_argument("--command", required=True, help="the exact command that made the run (for the card)")
     args = p.parse_args()
 
     src = args.run_dir / args.checkpoint
@@ -39,15 +39,15 @@ def main() -> None:
 
     rows = list(csv.DictReader(open(args.run_dir / "metrics.csv")))
     hours = sum(float(r["seconds_per_step"]) for r in rows) / 3600
-    val = [r for r in rows if r.get("val_rotation_error_deg") or r.get("val_iou")]
-    last_val = val[-1] if val else {}
+    at_step = [r for r in rows if int(r["step"]) == int(payload.get("step", -1))]
+    last_val = at_step[0] if at_step else {}
     size_mb = (WEIGHTS_DIR / f"{args.name}.pt").stat().st_size / 1e6
     card = f"""# equivreg weights `{args.name}`
 
 - **Model**: preset `{config.get('preset')}` — encoder {model.encoder_config.to_dict()}, decoder {None if model.decoder is None else model.decoder_config.to_dict()}; {size_mb:.1f} MB.
 - **Data**: {json.dumps(config.get('data', {}))}
-- **Command**: `{args.command or 'equivreg train --config ' + str(config.get('preset'))}`
-- **Training**: {payload.get('step')} steps ({', '.join(f"stage {k[-1]}: {v['steps']}" for k, v in config.items() if k.startswith('stage') and v['steps'])}), {hours:.2f} hours of step time, on {platform.machine()} with {torch.get_num_threads()} CPU threads (exported {date.today()}).
+- **Command**: `{args.command}`
+- **Training**: {payload.get('step')} steps ({', '.join(f"stage {k[-1]}: {v['steps']}" for k, v in config.items() if k.startswith('stage') and v['steps'])}), {hours:.2f} hours of optimiser steps (validation and checkpoints not counted), on {platform.machine()} with {torch.get_num_threads()} CPU threads (exported {date.today()}).
 - **Validation at the exported step** (held-out shapes): occupancy IoU {last_val.get('val_iou', 'n/a')}, mean rotation error of resampled pairs {last_val.get('val_rotation_error_deg', 'n/a')}°.
 - Exported with `python scripts/export_weights.py {args.run_dir} {args.name} --checkpoint {args.checkpoint}`.
 """

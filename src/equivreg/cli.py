@@ -275,8 +275,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from .evaluate import SUITES, format_quoted, format_speed, format_suite, plot_suite, results_page, run_speed, run_suite, write_json
 
     methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else None
@@ -308,9 +306,10 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
                 plots[suite] = f"plots/{suite}.png"
             results.append(res)
             print(format_speed(res) if suite == "speed" else format_suite(res), end="\n\n", flush=True)
-        command = "equivreg benchmark all" + "".join(
-            f" --{k} {v}" for k, v in (("limit", args.limit), ("methods", args.methods), ("weights", args.weights if weights else None)) if v
-        )
+        options = (("limit", args.limit), ("methods", args.methods), ("weights", args.weights if weights else None),
+                   ("angles", None if args.angles == "0,30,60,90,120,150,180" else args.angles),
+                   ("dataset", None if args.dataset == "modelnet40" else args.dataset), ("seed", args.seed or None))
+        command = "equivreg benchmark all" + "".join(f" --{k} {v}" for k, v in options if v)
         (out / "results.md").write_text(results_page(results, weights=load_model(weights).name, command=command, plots=plots))
         print(f"results page written to {out / 'results.md'}")
         return 0

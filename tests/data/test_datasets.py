@@ -118,3 +118,19 @@ def test_loader_workers_do_not_change_the_batches(procedural):
             assert all(torch.equal(a[k], b[k]) for k in a)
     # a new epoch draws new points, with workers too
     assert not torch.equal(epochs[2, 0][0]["queries"], epochs[2, 1][0]["queries"])
+
+
+def test_epoch_batches_shard_ranks_and_resume():
+    from itertools import islice
+
+    from equivreg.data.loaders import EpochBatches
+
+    r0 = list(islice(iter(EpochBatches(20, 2, seed=3, rank=0, world=2)), 10))
+    r1 = list(islice(iter(EpochBatches(20, 2, seed=3, rank=1, world=2)), 10))
+    first_epoch = [i for b in r0[:5] + r1[:5] for _, i in b]
+    assert sorted(first_epoch) == list(range(20))  # the ranks split an epoch without overlap
+    assert all(e == 0 for b in r0[:5] for e, _ in b) and all(e == 1 for b in r0[5:] for e, _ in b)
+    resumed = list(islice(iter(EpochBatches(20, 2, seed=3, rank=0, world=2, start=7)), 3))
+    assert resumed == r0[7:10]  # starting at batch 7 is skipping 7 batches
+    with pytest.raises(InputError, match="no full batch"):
+        EpochBatches(3, 2, world=2)

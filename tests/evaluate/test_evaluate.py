@@ -23,8 +23,13 @@ def test_metrics_against_hand_computed_cases():
                  "translation_err": 0.5, "chamfer": 0.2, "n": 4}
     # Chamfer: a symmetric shape turned onto itself scores 0 though its rotation error is 90°
     square = np.array([[1.0, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]])
-    assert modified_chamfer(square @ rot_z(90).T, square, square) == pytest.approx(0.0, abs=1e-24)
-    assert modified_chamfer(square + [0, 0, 1.0], square, square) == pytest.approx(1.0)
+    turned = square @ rot_z(90).T
+    assert modified_chamfer(turned, square, square, turned) == pytest.approx(0.0, abs=1e-24)
+    # a wrong estimate (shifted by 1) costs in both terms: 1² from each direction
+    shifted = square + [0, 0, 1.0]
+    assert modified_chamfer(shifted, square, square, shifted) == pytest.approx(2.0)
+    # the second term follows the estimate: target points far from the moved clean source
+    assert modified_chamfer(square, square, square, shifted) == pytest.approx(1.0)
 
 
 def test_pca_baseline_recovers_an_asymmetric_rotation():

@@ -92,6 +92,14 @@ def test_shipped_configs_load_and_bad_configs_are_refused(tmp_path):
         load_config(tmp_path / "c.toml")
     with pytest.raises(InputError, match="no such config"):
         load_config("nonexistent")
+    (tmp_path / "d.toml").write_text("preset = 'tiny'\ncheckpoint_every = 0\n")
+    with pytest.raises(InputError, match="checkpoint_every"):
+        load_config(tmp_path / "d.toml")
+    (tmp_path / "e.toml").write_text("preset = 'tiny'\n[stage1]\nsteps = 5\nregistration_weight = 1.0\n")
+    with pytest.raises(InputError, match="occupancy only"):
+        load_config(tmp_path / "e.toml")
+    (tmp_path / "f.yaml").write_text("preset: tiny\nval:\n")  # an empty section keeps the defaults
+    assert load_config(tmp_path / "f.yaml").val.every == 500
 
 
 def test_two_stages_train_and_write_checkpoints(tmp_path):
@@ -151,6 +159,14 @@ def test_incompatible_resume_is_refused(tmp_path):
     other = load_config(tiny_config(tmp_path, steps=(2, 0)), {"preset": "small"})
     with pytest.raises(CheckpointError, match="preset 'tiny'"):
         train(other, progress=False)
+    longer = load_config(tiny_config(tmp_path, steps=(5, 0)))  # stage boundaries would move
+    with pytest.raises(CheckpointError, match="other stage1 settings"):
+        train(longer, progress=False)
+    # fine-tuning from weights of another architecture is refused with a clear error
+    (tmp_path / "x").mkdir()
+    fresh = load_config(tiny_config(tmp_path / "x", steps=(2, 0)), {"init_from": "init:small"})
+    with pytest.raises(CheckpointError, match="architecture"):
+        train(fresh, progress=False)
     (tmp_path / "run" / "last.pt").write_bytes(b"garbage")
     with pytest.raises(CheckpointError, match="cannot resume from it"):
         train(cfg, progress=False)

@@ -25,7 +25,7 @@ from .occnet import ShapeRecord, occnet_normalization, read_occnet_shape
 from .prepare import PrepareConfig, label_shape
 from .sources import RawShape, discover
 
-__all__ = ["ShapeDataset", "OccNetDataset", "ModelNetResampledDataset", "SourceDataset", "open_dataset"]
+__all__ = ["ShapeDataset", "OccNetDataset", "ModelNetResampledDataset", "SourceDataset", "ConcatShapes", "ShapeSubset", "open_dataset"]
 
 
 class ShapeDataset(Sequence):
@@ -145,6 +145,32 @@ class SourceDataset(ShapeDataset):
         if len(self._cache) > self.cache_size:
             self._cache.popitem(last=False)
         return record
+
+
+class ConcatShapes(ShapeDataset):
+    """Several shape datasets as one."""
+
+    def __init__(self, parts: list[ShapeDataset]) -> None:
+        self.parts = parts
+        self.index = [(p, i) for p in parts for i in range(len(p))]
+        self.names = [p.names[i] for p, i in self.index]
+        self.categories = [p.categories[i] for p, i in self.index]
+
+    def __getitem__(self, i: int):
+        part, j = self.index[i]
+        return part[j]
+
+
+class ShapeSubset(ShapeDataset):
+    """Items ``indices`` of a shape dataset."""
+
+    def __init__(self, base: ShapeDataset, indices: list[int]) -> None:
+        self.base, self.indices = base, list(indices)
+        self.names = [base.names[i] for i in self.indices]
+        self.categories = [base.categories[i] for i in self.indices]
+
+    def __getitem__(self, i: int):
+        return self.base[self.indices[i]]
 
 
 def open_dataset(path: str | os.PathLike[str], split: str | None = None, **kwargs) -> ShapeDataset:

@@ -24,6 +24,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..errors import InputError
+from .sampling import evenly_spaced
 from .occnet import ShapeRecord, is_occnet_shape, occnet_normalization, write_occnet_shape
 from .shapes import procedural_shape
 from .sources import RawShape, discover
@@ -142,8 +143,7 @@ def prepare(
     shapes = [s for s in discover(source, seed=cfg.seed) if split is None or s.split == split]
     if not shapes:
         raise InputError(f"{source}: no shapes in split {split!r}")
-    if limit is not None and limit < len(shapes):  # spread over the source (sources list by class)
-        shapes = [shapes[int(i)] for i in np.linspace(0, len(shapes) - 1, limit).round()]
+    shapes = [shapes[i] for i in evenly_spaced(len(shapes), limit)]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _check_config(out, cfg)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CANONICAL_RMS_RADIUS", "normalize_cloud", "farthest_point_sample", "random_sample"]
+__all__ = ["CANONICAL_RMS_RADIUS", "normalize_cloud", "farthest_point_sample", "random_sample", "evenly_spaced"]
 
 #: Clouds enter the encoder centred and scaled to this RMS distance from their centroid, in training
 #: and at inference alike.
@@ -73,3 +73,15 @@ def random_sample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.nd
     if len(points) <= n:
         return points
     return points[rng.choice(len(points), size=n, replace=False)]
+
+
+def evenly_spaced(n: int, k: int | None) -> list[int]:
+    """``k`` indices evenly spread over ``range(n)`` (all of them if ``k`` is None or ≥ n): sources
+    list shapes by class, so a prefix would be one class.
+
+    >>> evenly_spaced(10, 3)
+    [0, 4, 9]
+    """
+    if k is None or k >= n:
+        return list(range(n))
+    return [int(i) for i in np.linspace(0, n - 1, k).round()]

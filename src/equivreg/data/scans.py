@@ -29,6 +29,7 @@ import numpy as np
 from ..errors import InputError
 
 __all__ = [
+    "SEVEN_SCENES_TEST_FROM",
     "Intrinsics",
     "SEVEN_SCENES_INTRINSICS",
     "read_intrinsics",
@@ -46,6 +47,10 @@ __all__ = [
 
 #: Depth values that mark invalid pixels in 7-Scenes/Kinect PNGs (besides those over ``max_depth``).
 INVALID_DEPTHS = (0, 65535)
+#: Frames of a 7-Scenes sequence from this id on are the test frames: the 7-Scenes benchmarks use
+#: only them, and stage-3 fine-tuning never sees them (for the shared redkitchen seq-01: frames
+#: 8..37 train, 38..57 test).
+SEVEN_SCENES_TEST_FROM = 38
 
 _FRAME_RE = re.compile(r"^frame-(\d+)\.depth\.png$")
 _FRAGMENT_RE = re.compile(r"^cloud_bin_(\d+)\.ply$")

@@ -10,6 +10,8 @@ equivreg's is the centroids' offset). Suites:
   (908 voxel grids, surfaces by marching cubes);
 * ``7scenes-resample``: one 7-Scenes frame sampled twice (1024 random points each);
 * ``7scenes-partial``: adjacent frames aligned by their poses, then rotated apart (supplement);
+  both on the test frames only (:data:`~equivreg.data.scans.SEVEN_SCENES_TEST_FROM` on), which
+  stage-3 fine-tuning never sees;
 * ``3dmatch``: 3DMatch fragment pairs of ``gt.log``, aligned by the ground truth, then rotated apart;
 * ``ablation-neighbours``: kNN vs ball neighbourhoods (k = 20, the supplement's radius 0.2 in the
   unit cube) with the same weights, on copies / noise / density at 180°.
@@ -28,6 +30,7 @@ from tqdm import tqdm
 
 from ..data.perturb import CONDITIONS, RegistrationPair, adjacent_frames_pair, aligned_pair
 from ..errors import InputError
+from ..data.sampling import evenly_spaced
 from .methods import DEFAULT_METHODS, METHODS, run_method
 from .metrics import modified_chamfer, rotation_errors, summarize, translation_errors
 
@@ -88,12 +91,6 @@ def _shape_dataset(dataset: str):
     raise InputError(f"unknown dataset {dataset!r}: modelnet40 or modelnet10")
 
 
-def _spread(n: int, limit: int | None) -> list[int]:
-    if limit is None or limit >= n:
-        return list(range(n))
-    return [int(i) for i in np.linspace(0, n - 1, limit).round()]
-
-
 def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = None, dataset: str = "modelnet40",
                seed: int = 0) -> tuple[list[Case], str]:
     """The pairs of a suite (``limit`` shapes/frames/fragment pairs, evenly spread) and its data label."""
@@ -103,7 +100,7 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
         shapes, label = _shape_dataset(dataset)
         conditions = ["copy", "noise", "density"] if suite == "ablation-neighbours" else [_CONDITION[suite.split("-", 1)[1]]]
         angle_list = (180.0,) if suite == "ablation-neighbours" else angles
-        for i in _spread(len(shapes), limit):
+        for i in evenly_spaced(len(shapes), limit):
             rec = shapes[i]
             for cond in conditions:
                 for angle in angle_list:
@@ -112,11 +109,12 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
         return cases, label
     root = data_root()
     if suite.startswith("7scenes"):
-        from ..data.scans import SevenScenesSequence
+        from ..data.scans import SEVEN_SCENES_TEST_FROM, SevenScenesSequence
 
         seq = SevenScenesSequence(root / "7scenes_redkitchen_seq01")
-        label = f"7-Scenes redkitchen seq-01 ({len(seq.frames)} frames)"
-        frames = [seq.frames[i] for i in _spread(len(seq.frames) - 1, limit)]
+        test = [f for f in seq.frames if f >= SEVEN_SCENES_TEST_FROM and (suite == "7scenes-resample" or f + 1 in seq.frames)]
+        label = f"7-Scenes redkitchen seq-01, test frames {test[0]}..{test[-1]} (held out of fine-tuning)"
+        frames = [test[i] for i in evenly_spaced(len(test), limit)]
         for f in frames:
             for angle in angles:
                 if suite == "7scenes-resample":
@@ -134,7 +132,7 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
         scenes = [ThreeDMatchScene(p) for p in sorted((root / "3dmatch").iterdir()) if p.is_dir()]
         pairs = [(scene, fp) for scene in scenes for fp in scene.gt_pairs()]
         label = f"3DMatch fragments of {len(scenes)} scenes ({len(pairs)} ground-truth pairs)"
-        for k in _spread(len(pairs), limit):
+        for k in evenly_spaced(len(pairs), limit):
             scene, fp = pairs[k]
             src = fp.apply(scene.fragment(fp.j))  # fragment j in fragment i's frame
             tgt = scene.fragment(fp.i)
@@ -150,11 +148,12 @@ def _evaluate(cases: list[Case], transforms: list[np.ndarray], rng: np.random.Ge
     for case, T in zip(cases, transforms):
         p = case.pair
         R, t = T[:3, :3], T[:3, 3]
-        clean_in_target = case.clean_source @ p.rotation.T + p.translation
+        clean_target = case.clean_source @ p.rotation.T + p.translation  # the clean surface, true pose
+        clean_moved = case.clean_source @ R.T + t  # the clean surface, estimated pose
         out.append({
             "rot": float(rotation_errors(R[None], p.rotation[None])[0]),
             "trans": float(translation_errors(t, p.translation)),
-            "chamfer": modified_chamfer(p.source @ R.T + t, _dense(p.target, rng), clean_in_target),
+            "chamfer": modified_chamfer(p.source @ R.T + t, _dense(p.target, rng), clean_target, clean_moved),
         })
     return out
 

@@ -29,18 +29,19 @@ def translation_errors(t_est: np.ndarray, t_gt: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.asarray(t_est) - np.asarray(t_gt), axis=-1)
 
 
-def modified_chamfer(aligned_source: np.ndarray, clean_target: np.ndarray, clean_source_in_target: np.ndarray) -> float:
-    """RPM-Net's modified Chamfer distance: mean squared distance from the aligned source to the
-    clean target surface, plus from the target's points to the clean source surface placed by the
-    ground truth. Low for any rotation that maps the shape onto itself, so symmetric shapes (bowls,
-    vases) are not penalised for picking another of their equivalent poses.
+def modified_chamfer(aligned_source: np.ndarray, target: np.ndarray, clean_target: np.ndarray, clean_source_aligned: np.ndarray) -> float:
+    """RPM-Net's modified Chamfer distance: mean squared distance from the source moved by the
+    estimate to the clean surface in the target frame, plus from the target's points to the clean
+    source surface moved by the estimate. Any rotation that maps the shape onto itself scores as
+    well as the true one, so symmetric shapes (bowls, vases) are not penalised for another of their
+    equivalent poses.
 
     >>> p = np.random.default_rng(0).normal(size=(100, 3))
-    >>> modified_chamfer(p, p, p)
+    >>> modified_chamfer(p, p, p, p)
     0.0
     """
     a = cKDTree(clean_target).query(aligned_source)[0]
-    b = cKDTree(clean_source_in_target).query(clean_target)[0]
+    b = cKDTree(clean_source_aligned).query(target)[0]
     return float((a**2).mean() + (b**2).mean())
 
 

@@ -77,7 +77,9 @@ def format_suite(res: dict[str, Any]) -> str:
          f"{v[last]['chamfer']:.2e}", f"{v[last]['translation_err']:.3g}", f"{v[last]['seconds_per_pair']:.4f}", str(v[last]["n"])]
         for m, v in by_method.items() if last in v
     ])
-    parts = [title, "", main, "", f"At {'condition ' + str(last) if ablation else f'max angle {last:g}°'}:", "", detail]
+    parts = [title, "", main, "", f"At {'condition ' + str(last) if ablation else f'max angle {last:g}°'}:", "", detail, "",
+             "s/pair: equivreg is batched over the suite's pairs (amortised); the others run pair by pair. "
+             "`equivreg benchmark speed` times one pair alone too."]
     if res.get("per_class"):
         classes = sorted({c for v in res["per_class"].values() for c in v})
         methods = list(res["per_class"])

@@ -90,7 +90,7 @@ class _ResnetBlock(nn.Module):
         self.fc_0, self.fc_1 = nn.Conv1d(size, size, 1), nn.Conv1d(size, size, 1)
         nn.init.zeros_(self.fc_1.weight)
 
-    def forward(self, x: torch.Tensor, c: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x + self.fc_1(torch.relu(self.fc_0(torch.relu(x))))
 
 

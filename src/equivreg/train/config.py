@@ -59,6 +59,8 @@ class StageConfig:
         lo, hi = self.points
         if self.steps < 0 or self.batch_size < 1 or not 21 <= lo <= hi or self.queries < 1 or self.lr <= 0:
             raise InputError(f"bad stage settings: {self}")
+        if min(self.occupancy_weight, self.registration_weight) < 0:
+            raise InputError(f"loss weights must be >= 0: {self}")
 
 
 @dataclass(frozen=True)
@@ -91,6 +93,10 @@ class ValConfig:
     shapes: int = 32
     points: int = 1024
 
+    def __post_init__(self) -> None:
+        if min(self.every, self.shapes) < 1 or self.points < 21:
+            raise InputError(f"bad validation settings: {self}")
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -110,6 +116,14 @@ class TrainConfig:
         default_factory=lambda: StageConfig(steps=1000, batch_size=8, points=(400, 1200), registration_weight=1.0)
     )
     stage3: StageConfig = field(default_factory=lambda: StageConfig(steps=0, occupancy_weight=0.0, registration_weight=1.0))
+
+    def __post_init__(self) -> None:
+        if self.checkpoint_every < 1:
+            raise InputError(f"checkpoint_every must be >= 1, got {self.checkpoint_every}")
+        if self.stage1.steps and self.stage1.registration_weight:
+            raise InputError("stage 1 trains occupancy only: its registration_weight must be 0")
+        if self.stage3.steps and self.stage3.occupancy_weight:
+            raise InputError("stage 3 (real scans) has no occupancy labels: its occupancy_weight must be 0")
 
     @property
     def stages(self) -> list[tuple[int, StageConfig]]:
@@ -132,6 +146,10 @@ def _build(cls, raw: dict[str, Any], where: str):
     for name, value in raw.items():
         sub = {"data": DataConfig, "val": ValConfig, "stage1": StageConfig, "stage2": StageConfig, "stage3": StageConfig}
         if cls is TrainConfig and name in sub:
+            if value is None:  # an empty YAML section
+                value = {}
+            if not isinstance(value, dict):
+                raise InputError(f"{where}: [{name}] must be a table of settings")
             base = dataclasses.asdict(getattr(TrainConfig(), name))
             value = _build(sub[name], {**base, **value}, f"{where} [{name}]")
         elif isinstance(value, list):

@@ -26,7 +26,8 @@ import torch.distributed as dist
 from torch import nn
 from tqdm import tqdm
 
-from ..data.datasets import ShapeDataset, open_dataset
+from ..data.datasets import ConcatShapes, ShapeDataset, ShapeSubset, open_dataset
+from ..data.scans import SEVEN_SCENES_TEST_FROM
 from ..data.loaders import EpochBatches, OccupancySamples, PairSamples, RandomCounts, ScanPairSamples
 from ..errors import CheckpointError, InputError
 from ..geometry import rotation_error_deg
@@ -34,38 +35,12 @@ from ..models import DECODER_PRESETS, ENCODER_PRESETS, EquivRegModel, save_check
 from .config import StageConfig, TrainConfig
 from .losses import occupancy_iou, occupancy_loss, registration_loss
 
-__all__ = ["Trainer", "ShapeSubset", "ConcatShapes", "train"]
+__all__ = ["Trainer", "train"]
 
 METRIC_FIELDS = [
     "step", "stage", "loss", "occupancy_loss", "registration_loss", "rotation_error_deg", "sv2_over_sv1", "sv3_over_sv1",
     "lr", "seconds_per_step", "val_iou", "val_rotation_error_deg",
 ]
-
-
-class ConcatShapes(ShapeDataset):
-    """Several shape datasets as one."""
-
-    def __init__(self, parts: list[ShapeDataset]) -> None:
-        self.parts = parts
-        self.index = [(p, i) for p in parts for i in range(len(p))]
-        self.names = [p.names[i] for p, i in self.index]
-        self.categories = [p.categories[i] for p, i in self.index]
-
-    def __getitem__(self, i: int):
-        part, j = self.index[i]
-        return part[j]
-
-
-class ShapeSubset(ShapeDataset):
-    """Items ``indices`` of a shape dataset."""
-
-    def __init__(self, base: ShapeDataset, indices: list[int]) -> None:
-        self.base, self.indices = base, list(indices)
-        self.names = [base.names[i] for i in self.indices]
-        self.categories = [base.categories[i] for i in self.indices]
-
-    def __getitem__(self, i: int):
-        return self.base[self.indices[i]]
 
 
 class _Step(nn.Module):
@@ -102,6 +77,15 @@ class _Step(nn.Module):
         return out
 
 
+def _plain(x):
+    """Tuples as lists, for comparing configs that went through a checkpoint."""
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
 def _source_split(source: str, split: str | None) -> str | None:
     """``split`` for sources that have splits (a prepared folder with ``<split>.lst``, ModelNet
     layouts); ``None`` (every shape) for those that have none (procedural, furniture)."""
@@ -115,10 +99,11 @@ def _source_split(source: str, split: str | None) -> str | None:
 
 def _split_shapes(shapes: ShapeDataset, fraction: float, seed: int) -> tuple[ShapeDataset, ShapeDataset]:
     perm = np.random.default_rng([seed, 7919]).permutation(len(shapes))
-    n_val = int(round(fraction * len(shapes))) if fraction > 0 else 0
+    n_val = max(1, int(round(fraction * len(shapes)))) if fraction > 0 else 0
     if n_val >= len(shapes):
         raise InputError(f"val_fraction {fraction} leaves no training shapes out of {len(shapes)}")
-    return ShapeSubset(shapes, sorted(perm[n_val:])), ShapeSubset(shapes, sorted(perm[:n_val]))
+    # validation keeps the permutation's order, so its first shapes are a random mix of sources
+    return ShapeSubset(shapes, sorted(perm[n_val:])), ShapeSubset(shapes, list(perm[:n_val]))
 
 
 class Trainer:
@@ -131,6 +116,8 @@ class Trainer:
         if not cfg.stages:
             raise InputError("every stage has steps = 0: nothing to train")
         self.distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+        if torch.cuda.is_available():
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", 0)))  # before NCCL: barriers use it
         if self.distributed and not dist.is_initialized():
             dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
         self.rank = dist.get_rank() if self.distributed else 0
@@ -144,10 +131,8 @@ class Trainer:
         torch.manual_seed(cfg.seed)  # identical initial weights on every rank
         self.model = EquivRegModel(ENCODER_PRESETS[cfg.preset], DECODER_PRESETS[cfg.preset], name=cfg.preset, trained=True)
         self.model.to(self.device)
-        if cfg.compile:
-            self.model.encoder = torch.compile(self.model.encoder)
-            self.model.decoder = torch.compile(self.model.decoder)
-        self.step_module: nn.Module = _Step(self.model)
+        # compile the step, not the model: the model's state_dict keeps its plain keys
+        self.step_module: nn.Module = torch.compile(_Step(self.model)) if cfg.compile else _Step(self.model)
         if self.distributed:
             self.step_module = nn.parallel.DistributedDataParallel(
                 self.step_module, device_ids=[self.device.index] if self.device.type == "cuda" else None, find_unused_parameters=True
@@ -166,6 +151,11 @@ class Trainer:
             from ..data.scans import SevenScenesSequence
 
             self.scans = SevenScenesSequence(cfg.data.scans)
+            train_frames = [f for f in self.scans.frames if f < SEVEN_SCENES_TEST_FROM]
+            if not train_frames:
+                raise InputError(f"{cfg.data.scans}: no frames before {SEVEN_SCENES_TEST_FROM} to fine-tune on")
+            self.scan_val_frames = train_frames[::5]  # validation: every 5th, never the test frames
+            self.scan_train_frames = [f for f in train_frames if f not in self.scan_val_frames]
 
     # --- data -------------------------------------------------------------------------------------
 
@@ -187,7 +177,7 @@ class Trainer:
             samples = PairSamples(self.train_shapes, n_points=hi, n_queries=stage.queries, noise=stage.noise, seed=seed)
             counts = RandomCounts({"source_points": (lo, hi), "target_points": (lo, hi)}, seed=seed)
         else:
-            samples = ScanPairSamples(self.scans, n_points=hi, noise=stage.noise, seed=seed)
+            samples = ScanPairSamples(self.scans, self.scan_train_frames, n_points=hi, noise=stage.noise, seed=seed)
             counts = RandomCounts({"source_points": (lo, hi), "target_points": (lo, hi)}, seed=seed)
         sampler = EpochBatches(len(samples), stage.batch_size, seed=seed, rank=self.rank, world=self.world, start=start)
         loader = torch.utils.data.DataLoader(samples, batch_sampler=sampler, num_workers=self.cfg.data.workers, collate_fn=counts)
@@ -210,15 +200,26 @@ class Trainer:
             if self.cfg.init_from:  # fine-tuning: weights only, a fresh optimiser and step 0
                 from ..models import load_model
 
-                self.model.load_state_dict(load_model(self.cfg.init_from).state_dict())
+                source = load_model(self.cfg.init_from)
+                if source.encoder_config != self.model.encoder_config or source.decoder_config != self.model.decoder_config:
+                    raise CheckpointError(f"init_from {self.cfg.init_from!r}: its architecture is not preset {self.cfg.preset!r}'s")
+                self.model.load_state_dict(source.state_dict())
             return
         try:
             payload = torch.load(path, map_location=self.device, weights_only=True)
         except Exception as exc:  # corrupt, truncated or foreign file
             raise CheckpointError(f"{path}: cannot resume from it ({type(exc).__name__}); move it away to start over") from None
-        preset = payload.get("config", {}).get("preset") if isinstance(payload, dict) else None
-        if preset != self.cfg.preset:
-            raise CheckpointError(f"{path}: a run of preset {preset!r}, not {self.cfg.preset!r}: use another run_dir")
+        old = payload.get("config", {}) if isinstance(payload, dict) else {}
+        if old.get("preset") != self.cfg.preset:
+            raise CheckpointError(f"{path}: a run of preset {old.get('preset')!r}, not {self.cfg.preset!r}: use another run_dir")
+        new = self.cfg.to_dict()
+        def settings(cfg: dict, key: str):
+            value = _plain(cfg.get(key))
+            return {k: v for k, v in value.items() if k != "workers"} if key == "data" and isinstance(value, dict) else value
+
+        changed = [k for k in ("seed", "data", "stage1", "stage2", "stage3") if settings(old, k) != settings(new, k)]
+        if changed:  # stage boundaries and batch order would shift under the resumed weights
+            raise CheckpointError(f"{path}: the run was started with other {', '.join(changed)} settings: use another run_dir")
         try:
             self.model.load_state_dict(payload["state_dict"])
             self.optimizer.load_state_dict(payload["optimizer"])
@@ -252,8 +253,11 @@ class Trainer:
     # --- validation -------------------------------------------------------------------------------
 
     @torch.no_grad()
-    def validate(self) -> dict[str, float]:
-        """Occupancy IoU and the mean rotation error of resampled pairs on held-out shapes."""
+    def validate(self, kind: int = 1) -> dict[str, float]:
+        """Occupancy IoU and the mean rotation error of resampled pairs on held-out shapes; in stage 3
+        the rotation error of resampled pairs of held-out 7-Scenes frames."""
+        if kind == 3:
+            return self._validate_scans()
         if len(self.val_shapes) == 0:
             return {}
         v = self.cfg.val
@@ -303,8 +307,11 @@ class Trainer:
                     self.optimizer.step()
                     self.step += 1
                     last = {k: float(v.detach()) for k, v in out.items()}
-                    if not math.isfinite(last["loss"]):
-                        raise RuntimeError(f"loss is {last['loss']} at step {self.step}: lower the learning rate")
+                    bad = torch.tensor(0.0 if math.isfinite(last["loss"]) else 1.0, device=self.device)
+                    if self.distributed:
+                        dist.all_reduce(bad)  # every rank stops together
+                    if bad > 0:
+                        raise RuntimeError(f"loss is not finite at step {self.step} (on some rank): lower the learning rate")
                     row = {"step": self.step, "stage": kind, "lr": stage.lr, "seconds_per_step": time.perf_counter() - t0, **last}
                     if self.step % self.cfg.val.every == 0 or self.step == begin + stage.steps:
                         row.update(self._validate_and_keep_best(kind))
@@ -327,18 +334,31 @@ class Trainer:
                 tb.close()
         return {"step": self.step, "last": last, "best": self.best}
 
+    @torch.no_grad()
+    def _validate_scans(self) -> dict[str, float]:
+        self.model.eval()
+        pairs = ScanPairSamples(self.scans, self.scan_val_frames, n_points=self.cfg.val.points, seed=54321)
+        errs = []
+        for i in range(len(pairs)):
+            p = {k: t.unsqueeze(0).to(self.device) for k, t in pairs[i].items()}
+            est = self.model.align(self.model.encode(p["source_points"]), self.model.encode(p["target_points"]))
+            errs.append(float(rotation_error_deg(est.rotation, p["rotation"].to(est.rotation.dtype))[0]))
+        self.model.train()
+        return {"val_rotation_error_deg": float(np.mean(errs))}
+
     def _validate_and_keep_best(self, kind: int) -> dict[str, float]:
-        result = self.validate() if self.rank == 0 else {}
+        result = self.validate(kind) if self.rank == 0 else {}
         if self.distributed:
-            dist.barrier()
+            dist.barrier(device_ids=[self.device.index] if self.device.type == "cuda" else None)
         if not result:
             return {}
         # stage 1 is judged by IoU; from stage 2 on, by the rotation error of resampled pairs
         key, better = ("val_iou", max) if kind == 1 else ("val_rotation_error_deg", min)
         score = result[key]
-        if self.best.get("stage") != kind or better(score, self.best[key]) == score:
+        if key not in self.best or better(score, self.best[key]) == score:
             self.best = {"stage": kind, "step": self.step, key: score}
             self._save("best.pt")
+            self._save("last.pt")  # so that a resumed run knows this best
         return result
 
 
