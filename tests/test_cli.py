@@ -176,7 +176,11 @@ def test_usage_errors_exit_2(tmp_path, capsys):
 def test_demo_runs(capsys):
     code, out, err = run(capsys, "demo", "--weights", "init:tiny", "--trials", "1", "--points", "128")
     assert code == 0, err
-    assert "rotated copy" in out and "180" in out and "all shapes" in out
+    assert "rotated copy" in out and "180" in out and "all shapes" in out and "exact for rotated copies only" in out
+    code, out, err = run(capsys, "demo", "--weights", "init:tiny", "--trials", "1", "--points", "128", "--conditions", "noise,resample")
+    assert code == 0 and "noise 0.01" in out and "resampled" in out and "rotated copy" not in out
+    code, _, err = run(capsys, "demo", "--conditions", "fog")
+    assert code == 2 and "unknown demo conditions" in err
 
 
 def test_console_script_separates_stdout_and_stderr(tmp_path):

@@ -155,6 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--trials", type=int, default=2, help="random rotations per shape and column (default 2)")
     demo.add_argument("--points", type=int, default=1024, help="points per cloud (default 1024)")
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--conditions", help="comma-separated: copy, noise, resample (default: copy for untrained "
+                      "models, all three for trained ones)")
     return parser
 
 
@@ -332,8 +334,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     if args.trials < 1 or args.points < 32:
         raise InputError("demo needs --trials >= 1 and --points >= 32")
+    conditions = tuple(c.strip() for c in args.conditions.split(",")) if args.conditions else None
     model = load_model(args.weights)
-    print(format_demo(run_demo(model, trials=args.trials, points=args.points, seed=args.seed)))
+    try:
+        result = run_demo(model, trials=args.trials, points=args.points, seed=args.seed, conditions=conditions)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    print(format_demo(result))
     return 0
 
 
