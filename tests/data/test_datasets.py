@@ -134,3 +134,19 @@ def test_epoch_batches_shard_ranks_and_resume():
     assert resumed == r0[7:10]  # starting at batch 7 is skipping 7 batches
     with pytest.raises(InputError, match="no full batch"):
         EpochBatches(3, 2, world=2)
+
+
+def test_fps_sampling_matches_inference_and_cuts_consistently(procedural):
+    from equivreg.data.sampling import farthest_point_sample
+
+    samples = OccupancySamples(procedural, n_points=200, n_queries=16, noise=0.0, seed=4, fps=True)
+    s = samples[0]
+    pts = s["points"].double().numpy() * float(s["scale"]) + s["centroid"].double().numpy()
+    # a prefix of an FPS ordering is the FPS sample of that size: RandomCounts' cut stays FPS
+    assert np.allclose(farthest_point_sample(pts, 50), pts[:50], atol=1e-5)
+    # FPS spreads points evenly: the smallest gap is much larger than for random sampling
+    from scipy.spatial import cKDTree
+
+    random_pts = OccupancySamples(procedural, n_points=200, n_queries=16, noise=0.0, seed=4)[0]["points"].numpy()
+    gap = lambda p: cKDTree(p).query(p, k=2)[0][:, 1].min()  # noqa: E731
+    assert gap(s["points"].numpy()) > 2 * gap(random_pts)

@@ -1,5 +1,7 @@
 """Training samples: stage 1 (one cloud + labelled queries) and stage 2 (pairs of one shape).
 
+``fps=True`` draws the points as inference does (farthest-point sampling, here of a random pool of
+twice the count), so that the encoder sees the same point density in training and at inference.
 Every sample is a pure function of ``(seed, epoch, index)``, so runs are reproducible whatever the
 number of worker processes. Clouds are normalised exactly as at inference
 (:func:`~equivreg.data.sampling.normalize_cloud`: centroid at 0, RMS radius 0.5) and the queries
@@ -18,7 +20,7 @@ from torch.utils.data import DataLoader, Dataset
 from ..errors import InputError
 from .datasets import ShapeDataset
 from .perturb import rotation_by_protocol
-from .sampling import CANONICAL_RMS_RADIUS, normalize_cloud
+from .sampling import CANONICAL_RMS_RADIUS, farthest_point_sample, normalize_cloud
 
 __all__ = ["OccupancySamples", "PairSamples", "ScanPairSamples", "EpochBatches", "RandomCounts", "make_loader"]
 
@@ -36,10 +38,11 @@ def _frame(points: np.ndarray, queries: np.ndarray, R: np.ndarray) -> dict[str, 
 
 
 class _Samples(Dataset):
-    def __init__(self, shapes: ShapeDataset, *, n_queries: int, noise: float, seed: int) -> None:
+    def __init__(self, shapes: ShapeDataset, *, n_queries: int, noise: float, seed: int, fps: bool = False) -> None:
         if len(shapes) == 0:
             raise InputError("no shapes to sample from")
         self.shapes, self.n_queries, self.noise, self.seed, self.epoch = shapes, n_queries, noise, seed, 0
+        self.fps = fps
 
     def set_epoch(self, epoch: int) -> None:
         """Draw other points, queries and poses from the same shapes."""
@@ -59,7 +62,11 @@ class _Samples(Dataset):
     def _draw(self, record, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if record.queries is None:
             raise InputError(f"{record.name}: no occupancy labels (prepare the source first)")
-        pts = record.surface[rng.choice(len(record.surface), size=n, replace=n > len(record.surface))]
+        if self.fps:  # inference's sampling: FPS of a random 2n; any prefix is again an FPS sample
+            pool = record.surface[rng.choice(len(record.surface), size=min(2 * n, len(record.surface)), replace=False)]
+            pts = farthest_point_sample(pool, n)
+        else:
+            pts = record.surface[rng.choice(len(record.surface), size=n, replace=n > len(record.surface))]
         pts = pts + self.noise * rng.normal(size=pts.shape)
         qi = rng.choice(len(record.queries), size=self.n_queries, replace=self.n_queries > len(record.queries))
         return pts, record.queries[qi], record.occupancy[qi]
@@ -71,8 +78,8 @@ class OccupancySamples(_Samples):
     normalisation's ``centroid`` and ``scale``."""
 
     def __init__(self, shapes: ShapeDataset, *, n_points: int = 1024, n_queries: int = 2048, noise: float = 0.01,
-                 max_angle_deg: float = 180.0, seed: int = 0) -> None:
-        super().__init__(shapes, n_queries=n_queries, noise=noise, seed=seed)
+                 max_angle_deg: float = 180.0, seed: int = 0, fps: bool = False) -> None:
+        super().__init__(shapes, n_queries=n_queries, noise=noise, seed=seed, fps=fps)
         self.n_points, self.max_angle = n_points, max_angle_deg
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
@@ -96,8 +103,8 @@ class PairSamples(_Samples):
     itself has no rotation)."""
 
     def __init__(self, shapes: ShapeDataset, *, n_points: int = 1200, n_queries: int = 2048, noise: float = 0.01,
-                 seed: int = 0) -> None:
-        super().__init__(shapes, n_queries=n_queries, noise=noise, seed=seed)
+                 seed: int = 0, fps: bool = False) -> None:
+        super().__init__(shapes, n_queries=n_queries, noise=noise, seed=seed, fps=fps)
         self.n_points = n_points
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:

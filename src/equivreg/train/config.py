@@ -44,6 +44,8 @@ class StageConfig:
         lr: Adam learning rate.
         occupancy_weight: weight of the occupancy BCE (0 in stage 3: registration only).
         registration_weight: weight of the chordal loss ‖R_gtᵀ R − I‖²_F (0 in stage 1).
+        fps: draw input points by farthest-point sampling, as ``register`` does (a density lever);
+            ``false`` draws them uniformly at random, as the paper.
     """
 
     steps: int = 0
@@ -54,6 +56,7 @@ class StageConfig:
     lr: float = 1e-4
     occupancy_weight: float = 1.0
     registration_weight: float = 0.0
+    fps: bool = False
 
     def __post_init__(self) -> None:
         lo, hi = self.points

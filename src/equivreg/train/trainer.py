@@ -13,6 +13,7 @@ Under ``torchrun`` every process trains on its own shard of batches; gradients a
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import os
 import time
@@ -32,7 +33,7 @@ from ..data.loaders import EpochBatches, OccupancySamples, PairSamples, RandomCo
 from ..errors import CheckpointError, InputError
 from ..geometry import rotation_error_deg
 from ..models import DECODER_PRESETS, ENCODER_PRESETS, EquivRegModel, save_checkpoint
-from .config import StageConfig, TrainConfig
+from .config import DataConfig, StageConfig, TrainConfig
 from .losses import occupancy_iou, occupancy_loss, registration_loss
 
 __all__ = ["Trainer", "train"]
@@ -171,10 +172,10 @@ class Trainer:
         lo, hi = stage.points
         seed = self.cfg.seed * 10 + kind
         if kind == 1:
-            samples = OccupancySamples(self.train_shapes, n_points=hi, n_queries=stage.queries, noise=stage.noise, seed=seed)
+            samples = OccupancySamples(self.train_shapes, n_points=hi, n_queries=stage.queries, noise=stage.noise, seed=seed, fps=stage.fps)
             counts = RandomCounts({"points": (lo, hi)}, seed=seed)
         elif kind == 2:
-            samples = PairSamples(self.train_shapes, n_points=hi, n_queries=stage.queries, noise=stage.noise, seed=seed)
+            samples = PairSamples(self.train_shapes, n_points=hi, n_queries=stage.queries, noise=stage.noise, seed=seed, fps=stage.fps)
             counts = RandomCounts({"source_points": (lo, hi), "target_points": (lo, hi)}, seed=seed)
         else:
             samples = ScanPairSamples(self.scans, self.scan_train_frames, n_points=hi, noise=stage.noise, seed=seed)
@@ -213,11 +214,16 @@ class Trainer:
         if old.get("preset") != self.cfg.preset:
             raise CheckpointError(f"{path}: a run of preset {old.get('preset')!r}, not {self.cfg.preset!r}: use another run_dir")
         new = self.cfg.to_dict()
-        def settings(cfg: dict, key: str):
-            value = _plain(cfg.get(key))
-            return {k: v for k, v in value.items() if k != "workers"} if key == "data" and isinstance(value, dict) else value
+        def differs(key: str) -> bool:
+            a, b = _plain(old.get(key)), _plain(new[key])
+            if not (isinstance(a, dict) and isinstance(b, dict)):
+                return a != b
+            cls = DataConfig if key == "data" else StageConfig
+            defaults = {f.name: _plain(f.default) for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
+            # a setting added after the run started counts as its default; worker counts may change
+            return any(a.get(k, defaults.get(k)) != v for k, v in b.items() if k != "workers")
 
-        changed = [k for k in ("seed", "data", "stage1", "stage2", "stage3") if settings(old, k) != settings(new, k)]
+        changed = [k for k in ("seed", "data", "stage1", "stage2", "stage3") if differs(k)]
         if changed:  # stage boundaries and batch order would shift under the resumed weights
             raise CheckpointError(f"{path}: the run was started with other {', '.join(changed)} settings: use another run_dir")
         try:
