@@ -19,14 +19,16 @@ import numpy as np
 
 from . import __version__
 from .errors import EquivregError, InputError
-from .models import ENCODER_PRESETS, UntrainedModelWarning, load_model
+from .models import ENCODER_PRESETS, UntrainedModelWarning, available_weights, load_model
 from .models.model import DEFAULT_WEIGHTS
 
 LOW_CONFIDENCE = 0.02
 
 WEIGHTS_HELP = (
-    "weights to use: a checkpoint path, 'default' (now %s), or 'init:PRESET' for the seeded untrained "
-    "encoder of a preset (%s)" % (DEFAULT_WEIGHTS, ", ".join(ENCODER_PRESETS))
+    "weights to use: a checkpoint path, 'default' (now %s), a shipped name (%s), or 'init:PRESET' for the "
+    "seeded untrained encoder of a preset (%s)"
+    % (DEFAULT_WEIGHTS, ", ".join(n for n in available_weights() if n != "default" and not n.startswith("init:")) or "none yet",
+       ", ".join(ENCODER_PRESETS))
 )
 
 
