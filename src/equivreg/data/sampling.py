@@ -62,9 +62,13 @@ def farthest_point_sample(points: np.ndarray, n: int, *, rtol: float = 1e-9) -> 
     chosen[0] = first
     d2 = ((centred - centred[first]) ** 2).sum(axis=1)  # squared distance to the chosen set
     for i in range(1, n):
-        nxt = _argmax_lexicographic([d2, maha, r2], rtol)
+        nxt = int(d2.argmax())
+        top = d2[nxt]
+        if np.count_nonzero(d2 >= top - rtol * top) > 1:  # a tie: decide by the invariant keys
+            nxt = _argmax_lexicographic([d2, maha, r2], rtol)
         chosen[i] = nxt
-        np.minimum(d2, ((centred - centred[nxt]) ** 2).sum(axis=1), out=d2)
+        # |x - c|² = |x|² - 2 x·c + |c|²: one mat-vec instead of an [N, 3] temporary
+        np.minimum(d2, r2 - 2.0 * (centred @ centred[nxt]) + r2[nxt], out=d2)
     return points[chosen]
 
 
