@@ -148,3 +148,18 @@ def test_bad_options():
 def test_public_api_surface():
     for name in equivreg.__all__:
         assert hasattr(equivreg, name)
+
+
+def test_votes_average_subset_features():
+    P = procedural_points("mug", seed=2, n=3000)
+    Q, R, _ = rotated_copy(P, 180, seed=3)
+    one = register(P, Q, model=TINY, points=256)
+    assert err_deg(one.rotation, R) < 1e-6 and one.diagnostics["votes"] == [1, 1]
+    many = register(P, Q, model=TINY, points=256, votes=4)
+    again = register(P, Q, model=TINY, points=256, votes=4)
+    assert many.diagnostics["votes"] == [4, 4] and np.array_equal(many.rotation, again.rotation)  # seeded
+    assert not np.allclose(many.rotation, one.rotation)  # other subsets entered the average
+    small = register(P[:200], Q[:200], model=TINY, points=256, votes=4)  # nothing to subsample: one vote
+    assert small.diagnostics["votes"] == [1, 1]
+    with pytest.raises(InputError, match="votes"):
+        register(P, Q, model=TINY, votes=0)

@@ -56,6 +56,9 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
         help="subsampling: farthest-point (default; orientation-independent) or random (seeded)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed for random subsampling and mesh surface sampling")
+    p.add_argument("--votes", type=int, default=1, metavar="V",
+                   help="average the features of V subsets of clouds larger than --points (less sampling noise; "
+                   "rotated copies are exact only with 1)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -228,6 +231,7 @@ def _cmd_register(args: argparse.Namespace) -> int:
         names=files,
         progress=many,
         refine=args.refine,
+        votes=args.votes,
     )
     per_pair = (time.perf_counter() - start) / len(files)
     for res in results:

@@ -141,6 +141,7 @@ def register_many(
     names: Sequence[tuple[str, str]] | None = None,
     progress: bool = False,
     refine: Literal["icp"] | None = None,
+    votes: int = 1,
 ) -> list[RegistrationResult]:
     """Register many ``(source, target)`` pairs, encoding clouds in batches; results in input order.
 
@@ -161,6 +162,9 @@ def register_many(
         names: ``(source, target)`` labels for messages and results (default: the paths, or
             ``source``/``target``).
         progress: show progress bars on stderr (when it is a terminal).
+        votes: encode clouds larger than ``points`` this many times — the ``sampling`` subset plus
+            ``votes − 1`` random ones — and average their features: still equivariant, less sampling
+            noise in ``Q`` (for trained models; rotated copies are exact only with ``votes=1``).
         refine: ``"icp"`` refines each global estimate with point-to-plane ICP on every point (local:
             it sharpens a good estimate, it cannot rescue a wrong one); the result's ``diagnostics``
             keep the global estimate as ``global_rotation`` / ``global_translation``.
@@ -169,6 +173,8 @@ def register_many(
         model = load_model(model)
     if points is not None and points < 1:
         raise InputError(f"points must be positive, got {points}")
+    if votes < 1:
+        raise InputError(f"votes must be >= 1, got {votes}")
     if refine not in (None, "icp"):
         raise InputError(f"refine must be None or 'icp', got {refine!r}")
     if precision == "auto":
@@ -183,7 +189,7 @@ def register_many(
 
     # Each distinct input (same path or same object) is read, sampled and encoded once, so
     # registering many scans against one model cloud costs one encoding of it.
-    clouds: list[np.ndarray] = []  # normalised, subsampled
+    clouds: list[list[np.ndarray]] = []  # per distinct input: its normalised subsamples (one per vote)
     centroids: list[np.ndarray] = []  # of every point: the translation's best estimate
     originals: list[np.ndarray] = []  # every point, kept only for refinement
     slots: dict[object, int] = {}
@@ -201,7 +207,10 @@ def register_many(
                 centroids.append(pts.mean(axis=0))
                 if refine:
                     originals.append(pts)
-                clouds.append(normalize_cloud(_subsample(pts, points, sampling, rng))[0])
+                subsets = [_subsample(pts, points, sampling, rng)]
+                if points is not None and len(pts) > points:
+                    subsets += [random_sample(pts, points, rng) for _ in range(votes - 1)]
+                clouds.append([normalize_cloud(sub)[0] for sub in subsets])
             ends.append(slots[key])
             pair_labels.append(name)
         pair_slots.append((ends[0], ends[1]))
@@ -209,22 +218,25 @@ def register_many(
     if not clouds:
         return []
 
-    # Encode, one forward per group of equal point counts.
-    features: list[torch.Tensor | None] = [None] * len(clouds)
+    # Encode, one forward per group of equal point counts; a cloud's feature is its votes' mean.
+    items = [(slot, sub) for slot, subs in enumerate(clouds) for sub in subs]
+    sums: list[torch.Tensor | None] = [None] * len(clouds)
     by_size: dict[int, list[int]] = defaultdict(list)
-    for idx, c in enumerate(clouds):
-        by_size[len(c)].append(idx)
-    bar = tqdm(total=len(clouds), desc="encoding", unit="cloud", disable=None if progress else True)
+    for idx, (_, sub) in enumerate(items):
+        by_size[len(sub)].append(idx)
+    bar = tqdm(total=len(items), desc="encoding", unit="cloud", disable=None if progress else True)
     with torch.no_grad(), torch.random.fork_rng(devices=[]), bar:
         torch.manual_seed(seed)
         for idxs in by_size.values():
             for j in range(0, len(idxs), batch_size):
                 chunk = idxs[j : j + batch_size]
-                batch = torch.from_numpy(np.stack([clouds[k] for k in chunk])).to(device=device, dtype=dtype)
+                batch = torch.from_numpy(np.stack([items[k][1] for k in chunk])).to(device=device, dtype=dtype)
                 q = model.encode(batch).to("cpu", torch.float64)  # [b, C, 3]
                 for k, qk in zip(chunk, q):
-                    features[k] = qk
+                    slot = items[k][0]
+                    sums[slot] = qk if sums[slot] is None else sums[slot] + qk
                 bar.update(len(chunk))
+        features = [total / len(subs) for total, subs in zip(sums, clouds)]
         q_src = torch.stack([features[a] for a, _ in pair_slots])  # [P, C, 3]
         q_tgt = torch.stack([features[b] for _, b in pair_slots])
         alignment = model.align(q_src, q_tgt)
@@ -236,7 +248,7 @@ def register_many(
         s = alignment.singular_values[i].numpy()
         confidence = float((s[1] + s[2]) / (2.0 * s[0])) if s[0] > 0 else 0.0
         t = c_tgt - R @ c_src
-        diagnostics = {"model": model.name, "points": [len(clouds[a]), len(clouds[b])]}
+        diagnostics = {"model": model.name, "points": [len(clouds[a][0]), len(clouds[b][0])], "votes": [len(clouds[a]), len(clouds[b])]}
         if refine:
             from .refine import refine_icp
 
