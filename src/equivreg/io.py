@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["POINT_SUFFIXES", "MESH_SUFFIXES", "read_points", "write_ply", "is_mesh_file"]
+__all__ = ["POINT_SUFFIXES", "MESH_SUFFIXES", "check_readable", "read_points", "write_ply", "is_mesh_file"]
 
 POINT_SUFFIXES = (".ply", ".pcd", ".xyz", ".txt", ".csv", ".pts", ".npy", ".npz")
 MESH_SUFFIXES = (".off", ".obj", ".stl", ".glb", ".gltf", ".ply")
@@ -107,6 +107,16 @@ def _read_pcd(path: Path) -> np.ndarray:
     return np.asarray(cloud.points, dtype=np.float64).reshape(-1, 3)
 
 
+def check_readable(path: Path) -> None:
+    """Raise :class:`~equivreg.errors.InputError` unless ``path`` is an existing, readable regular file."""
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if not path.is_file():
+        raise InputError(f"{path}: not a regular file")
+    if not os.access(path, os.R_OK):
+        raise InputError(f"{path}: permission denied")
+
+
 def read_points(path: str | os.PathLike[str], *, mesh_samples: int = DEFAULT_MESH_SAMPLES, seed: int = 0) -> np.ndarray:
     """Read a point file, or sample ``mesh_samples`` points on a mesh's surface: ``[N, 3]`` float64.
 
@@ -115,12 +125,7 @@ def read_points(path: str | os.PathLike[str], *, mesh_samples: int = DEFAULT_MES
     """
     path = Path(path)
     suffix = path.suffix.lower()
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if not path.is_file():
-        raise InputError(f"{path}: not a regular file")
-    if not os.access(path, os.R_OK):
-        raise InputError(f"{path}: permission denied")
+    check_readable(path)
     if path.stat().st_size == 0:
         raise InputError(f"{path}: the file is empty")
     if suffix not in POINT_SUFFIXES + MESH_SUFFIXES:

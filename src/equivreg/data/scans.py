@@ -27,6 +27,7 @@ from typing import Literal
 import numpy as np
 
 from ..errors import InputError
+from ..io import check_readable
 
 __all__ = [
     "SEVEN_SCENES_TEST_FROM",
@@ -59,15 +60,6 @@ _FRAGMENT_RE = re.compile(r"^cloud_bin_(\d+)\.ply$")
 # ----------------------------------------------------------------------------------------------- helpers
 
 
-def _check_file(path: Path, what: str = "file") -> None:
-    if not path.exists():
-        raise InputError(f"{path}: no such {what}")
-    if not path.is_file():
-        raise InputError(f"{path}: not a regular file")
-    if not os.access(path, os.R_OK):
-        raise InputError(f"{path}: permission denied")
-
-
 def _check_dir(path: Path) -> None:
     if not path.exists():
         raise InputError(f"{path}: no such folder")
@@ -77,7 +69,7 @@ def _check_dir(path: Path) -> None:
 
 def _read_lines(path: Path) -> list[str]:
     """Non-empty lines of a text file (stripped); a missing or binary file raises :class:`InputError`."""
-    _check_file(path)
+    check_readable(path)
     try:
         with open(path, encoding="utf-8", errors="strict") as f:
             return [ln.strip() for ln in f if ln.strip()]
@@ -193,7 +185,7 @@ def read_depth_image(path: str | os.PathLike[str]) -> np.ndarray:
     import open3d as o3d
 
     path = Path(path)
-    _check_file(path)
+    check_readable(path)
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     image = o3d.io.read_image(str(path))
     if image.is_empty():
