@@ -100,7 +100,10 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
         shapes, label = _shape_dataset(dataset)
         conditions = ["copy", "noise", "density"] if suite == "ablation-neighbours" else [_CONDITION[suite.split("-", 1)[1]]]
         angle_list = (180.0,) if suite == "ablation-neighbours" else angles
-        for i in evenly_spaced(len(shapes), limit):
+        chosen = evenly_spaced(len(shapes), limit)
+        if len(chosen) < len(shapes):
+            label = f"{label}; {len(chosen)} of them, evenly spread"
+        for i in chosen:
             rec = shapes[i]
             for cond in conditions:
                 for angle in angle_list:
@@ -115,6 +118,8 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
         test = [f for f in seq.frames if f >= SEVEN_SCENES_TEST_FROM and (suite == "7scenes-resample" or f + 1 in seq.frames)]
         label = f"7-Scenes redkitchen seq-01, test frames {test[0]}..{test[-1]} (held out of fine-tuning)"
         frames = [test[i] for i in evenly_spaced(len(test), limit)]
+        if len(frames) < len(test):
+            label = f"{label}; {len(frames)} of them, evenly spread"
         for f in frames:
             for angle in angles:
                 if suite == "7scenes-resample":
@@ -131,8 +136,9 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
 
         scenes = [ThreeDMatchScene(p) for p in sorted((root / "3dmatch").iterdir()) if p.is_dir()]
         pairs = [(scene, fp) for scene in scenes for fp in scene.gt_pairs()]
-        label = f"3DMatch fragments of {len(scenes)} scenes ({len(pairs)} ground-truth pairs)"
-        for k in evenly_spaced(len(pairs), limit):
+        chosen = evenly_spaced(len(pairs), limit)
+        label = f"3DMatch fragments of {len(scenes)} scenes ({len(chosen)} of {len(pairs)} ground-truth pairs)"
+        for k in chosen:
             scene, fp = pairs[k]
             src = fp.apply(scene.fragment(fp.j))  # fragment j in fragment i's frame
             tgt = scene.fragment(fp.i)
