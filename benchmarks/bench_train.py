@@ -14,28 +14,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
+
+from bench_encoder import matmul_gflops, median_seconds  # same folder: one timing method for both
 
 from equivreg.cli import tune_allocator
 from equivreg.geometry import uniform_rotation
 from equivreg.models import DECODER_PRESETS, ENCODER_PRESETS, EquivRegModel
 from equivreg.train.config import StageConfig
 from equivreg.train.trainer import _Step
-
-
-def matmul_gflops(repeats: int, size: int = 2048) -> float:
-    a, b = torch.randn(size, size), torch.randn(size, size)
-    a @ b
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - t)
-    return 2 * size**3 / statistics.median(times) / 1e9
 
 
 def batch(kind: int, b: int, n: int, q: int) -> dict[str, torch.Tensor]:
@@ -67,12 +56,7 @@ def bench(preset: str, kind: int, data: dict, repeats: int, compile_: bool) -> t
     counter = FlopCounterMode(display=False)
     with counter:
         one()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        one()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), counter.get_total_flops()
+    return median_seconds(one, repeats), counter.get_total_flops()
 
 
 def main() -> None:
@@ -90,7 +74,7 @@ def main() -> None:
     if args.smoke:
         args.presets, args.batch1, args.batch2, args.points, args.queries, args.repeats = "tiny", 2, 1, 128, 128, 1
     tune_allocator()
-    ref = matmul_gflops(args.repeats)
+    ref = matmul_gflops(torch.float32, args.repeats)
     rows = []
     for preset in args.presets.split(","):
         for kind, b, n in ((1, args.batch1, args.points), (2, args.batch2, max(64, int(args.points * 800 / 1024)))):
