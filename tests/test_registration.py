@@ -163,3 +163,15 @@ def test_votes_average_subset_features():
     assert small.diagnostics["votes"] == [1, 1]
     with pytest.raises(InputError, match="votes"):
         register(P, Q, model=TINY, votes=0)
+
+
+def test_match_points_samples_both_clouds_to_one_count():
+    P = procedural_points("box-stack", seed=4, n=1024)
+    Q, R, _ = rotated_copy(P, 120, seed=5)
+    sparse = Q[np.random.default_rng(0).permutation(len(Q))[:300]]
+    matched = register_many([(P, sparse), (P, Q)], model=TINY, points=512)
+    assert matched[0].diagnostics["points"] == [300, 300]  # the denser cloud is sampled to the sparser's count
+    assert matched[1].diagnostics["points"] == [512, 512]
+    assert err_deg(matched[1].rotation, R) < 1e-6  # rotated copies stay exact
+    plain = register(P, sparse, model=TINY, points=512, match_points=False)
+    assert plain.diagnostics["points"] == [512, 300]

@@ -59,6 +59,9 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--votes", type=int, default=1, metavar="V",
                    help="average the features of V subsets of clouds larger than --points (less sampling noise; "
                    "rotated copies are exact only with 1)")
+    p.add_argument("--match-points", action=argparse.BooleanOptionalAction, default=True,
+                   help="subsample both clouds of a pair to the smaller one's count, so that the encoder sees "
+                   "one density on both sides (default: on)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -119,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser(
         "train",
         help="train the encoder and occupancy decoder (stage 1 occupancy, stage 2 + registration, stage 3 scans)",
-        description="Train from a TOML/YAML config (a file, or a shipped one by name: tiny, small, small-7scenes, "
+        description="Train from a TOML/YAML config (a file, or a shipped one by name: tiny, tiny-7scenes, small, small-7scenes, "
         "paper-gpu; every field is documented in equivreg.train.config). Resumes from RUN_DIR/last.pt when it "
         "exists, so a killed run continues where its last checkpoint left it. Writes RUN_DIR/last.pt, best.pt, "
         "metrics.csv and TensorBoard events in RUN_DIR/tb. Several processes: torchrun --nproc_per_node N -m "
@@ -232,6 +235,7 @@ def _cmd_register(args: argparse.Namespace) -> int:
         progress=many,
         refine=args.refine,
         votes=args.votes,
+        match_points=args.match_points,
     )
     per_pair = (time.perf_counter() - start) / len(files)
     for res in results:

@@ -142,6 +142,7 @@ def register_many(
     progress: bool = False,
     refine: Literal["icp"] | None = None,
     votes: int = 1,
+    match_points: bool = True,
 ) -> list[RegistrationResult]:
     """Register many ``(source, target)`` pairs, encoding clouds in batches; results in input order.
 
@@ -150,6 +151,9 @@ def register_many(
         model: an :class:`~equivreg.models.EquivRegModel`, a weights name or a checkpoint path
             (``None``: the default model).
         points: clouds with more points are subsampled to this many (``None``: use every point).
+        match_points: subsample both clouds of a pair to the same count (the smaller cloud's, at most
+            ``points``), so that the encoder sees one density on both sides: its kNN neighbourhoods,
+            and so its features, change with density.
         sampling: ``"fps"`` (farthest-point; orientation-independent, so rotated copies stay exact) or
             ``"random"`` (seeded).
         precision: dtype of the encoder; ``"auto"``: float32 for trained models, float64 for untrained
@@ -189,11 +193,9 @@ def register_many(
 
     # Each distinct input (same path or same object) is read, sampled and encoded once, so
     # registering many scans against one model cloud costs one encoding of it.
-    clouds: list[list[np.ndarray]] = []  # per distinct input: its normalised subsamples (one per vote)
-    centroids: list[np.ndarray] = []  # of every point: the translation's best estimate
-    originals: list[np.ndarray] = []  # every point, kept only for refinement
-    slots: dict[object, int] = {}
-    pair_slots: list[tuple[int, int]] = []
+    read: dict[object, int] = {}  # distinct input -> index in inputs
+    inputs: list[np.ndarray] = []  # every point of each distinct input
+    pair_inputs: list[tuple[int, int]] = []
     labels: list[tuple[str, str]] = []
     for i, (src, tgt) in enumerate(tqdm(pairs, desc="preparing", unit="pair", disable=None if progress else True)):
         ends, pair_labels = [], []
@@ -201,20 +203,37 @@ def register_many(
             default = f"{role} #{i}" if len(pairs) > 1 else role
             name = names[i][role == "target"] if names is not None else _describe(cloud, default)
             key = os.fspath(cloud) if isinstance(cloud, (str, os.PathLike)) else id(cloud)
-            if key not in slots:
-                pts = as_points(cloud, name, min_points=min_points, seed=seed)
-                slots[key] = len(clouds)
-                centroids.append(pts.mean(axis=0))
-                if refine:
-                    originals.append(pts)
-                subsets = [_subsample(pts, points, sampling, rng)]
-                if points is not None and len(pts) > points:
-                    subsets += [random_sample(pts, points, rng) for _ in range(votes - 1)]
-                clouds.append([normalize_cloud(sub)[0] for sub in subsets])
-            ends.append(slots[key])
+            if key not in read:
+                read[key] = len(inputs)
+                inputs.append(as_points(cloud, name, min_points=min_points, seed=seed))
+            ends.append(read[key])
             pair_labels.append(name)
-        pair_slots.append((ends[0], ends[1]))
+        pair_inputs.append((ends[0], ends[1]))
         labels.append((pair_labels[0], pair_labels[1]))
+
+    # Each (input, point count) is sampled and encoded once, so registering many scans against one
+    # model cloud costs one encoding of it.
+    clouds: list[list[np.ndarray]] = []  # per (input, count): its normalised subsamples (one per vote)
+    slot_input: list[int] = []  # the input each slot samples
+    slots: dict[tuple[int, int | None], int] = {}
+    pair_slots: list[tuple[int, int]] = []
+    for a, b in pair_inputs:
+        n = points
+        if match_points and points is not None:  # both clouds at one density: the smaller count
+            n = min(points, len(inputs[a]), len(inputs[b]))
+        ends = []
+        for inp in (a, b):
+            count = n if n is not None and len(inputs[inp]) > n else None
+            if (inp, count) not in slots:
+                pts = inputs[inp]
+                slots[(inp, count)] = len(clouds)
+                slot_input.append(inp)
+                subsets = [_subsample(pts, count, sampling, rng)]
+                if count is not None:
+                    subsets += [random_sample(pts, count, rng) for _ in range(votes - 1)]
+                clouds.append([normalize_cloud(sub)[0] for sub in subsets])
+            ends.append(slots[(inp, count)])
+        pair_slots.append((ends[0], ends[1]))
     if not clouds:
         return []
 
@@ -244,7 +263,8 @@ def register_many(
     results = []
     for i, (a, b) in enumerate(pair_slots):
         R = alignment.rotation[i].numpy()
-        c_src, c_tgt = centroids[a], centroids[b]
+        src_pts, tgt_pts = inputs[slot_input[a]], inputs[slot_input[b]]
+        c_src, c_tgt = src_pts.mean(axis=0), tgt_pts.mean(axis=0)  # of every point: the translation's best estimate
         s = alignment.singular_values[i].numpy()
         confidence = float((s[1] + s[2]) / (2.0 * s[0])) if s[0] > 0 else 0.0
         t = c_tgt - R @ c_src
@@ -254,7 +274,7 @@ def register_many(
 
             T = np.eye(4)
             T[:3, :3], T[:3, 3] = R, t
-            T = refine_icp(originals[a], originals[b], T)
+            T = refine_icp(src_pts, tgt_pts, T)
             diagnostics |= {"global_rotation": R.tolist(), "global_translation": t.tolist(), "refine": "icp"}
             R, t = T[:3, :3].copy(), T[:3, 3].copy()
         results.append(

@@ -1,3 +1,4 @@
+import csv
 import json
 import os
 import signal
@@ -159,9 +160,10 @@ def test_incompatible_resume_is_refused(tmp_path):
     other = load_config(tiny_config(tmp_path, steps=(2, 0)), {"preset": "small"})
     with pytest.raises(CheckpointError, match="preset 'tiny'"):
         train(other, progress=False)
-    longer = load_config(tiny_config(tmp_path, steps=(5, 0)))  # stage boundaries would move
-    with pytest.raises(CheckpointError, match="other stage1 settings"):
-        train(longer, progress=False)
+    stage1_noisier = load_config(tiny_config(tmp_path, steps=(2, 0)), {"stage1": {"steps": 2, "batch_size": 4,
+                                 "points": [100, 128], "queries": 128, "noise": 0.05}})
+    with pytest.raises(CheckpointError, match="other stage1 settings"):  # a started stage's data would change
+        train(stage1_noisier, progress=False)
     # fine-tuning from weights of another architecture is refused with a clear error
     (tmp_path / "x").mkdir()
     fresh = load_config(tiny_config(tmp_path / "x", steps=(2, 0)), {"init_from": "init:small"})
@@ -170,6 +172,35 @@ def test_incompatible_resume_is_refused(tmp_path):
     (tmp_path / "run" / "last.pt").write_bytes(b"garbage")
     with pytest.raises(CheckpointError, match="cannot resume from it"):
         train(cfg, progress=False)
+
+
+def test_a_run_can_grow_its_current_stage_and_change_later_ones(tmp_path):
+    first = load_config(tiny_config(tmp_path, steps=(3, 0)))
+    assert train(first, progress=False)["step"] == 3
+    # stage 1 grows and stage 2 (not started) gets other settings and a cosine schedule: resumes
+    grown = load_config(tiny_config(tmp_path, steps=(5, 4), extra="lr = 1e-3\nlr_min = 1e-4\n"))
+    assert train(grown, progress=False)["step"] == 9
+    with open(tmp_path / "run" / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in rows] == list(range(1, 10))
+    lrs = [float(r["lr"]) for r in rows[5:]]
+    assert lrs[0] == pytest.approx(1e-3) and lrs == sorted(lrs, reverse=True) and lrs[-1] > 1e-4
+    # stage 2 has started: moving stage 1's end, or shrinking stage 2 below its steps done, is refused
+    for steps in ((6, 4), (5, 3)):
+        with pytest.raises(CheckpointError, match="other stage"):
+            train(load_config(tiny_config(tmp_path, steps=steps, extra="lr = 1e-3\nlr_min = 1e-4\n")), progress=False)
+
+
+def test_cosine_learning_rate():
+    from equivreg.train.config import StageConfig
+
+    stage = StageConfig(steps=10, lr=1e-3, lr_min=1e-5)
+    assert stage.learning_rate(0) == pytest.approx(1e-3)
+    assert stage.learning_rate(5) == pytest.approx(0.5 * (1e-3 + 1e-5))
+    assert stage.learning_rate(10) == pytest.approx(1e-5)
+    assert StageConfig(steps=10, lr=1e-3).learning_rate(7) == 1e-3
+    with pytest.raises(InputError, match="lr_min"):
+        StageConfig(steps=10, lr=1e-3, lr_min=1e-2)
 
 
 def test_ddp_two_cpu_processes_stay_in_sync(tmp_path):

@@ -18,6 +18,7 @@ Stages run in order 1 → 2 → 3 with one global step counter; a stage with ``s
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,9 +42,14 @@ class StageConfig:
             (the paper: 1024 in stage 1; stage 2 ``n ~ U[400, 1200]`` per cloud).
         queries: occupancy queries per cloud (the paper: 2048).
         noise: Gaussian noise σ on the input points (the paper: 0.01).
-        lr: Adam learning rate.
+        lr: Adam learning rate (at the stage's start).
+        lr_min: if set, the learning rate follows a cosine from ``lr`` down to ``lr_min`` over the
+            stage's steps; unset keeps ``lr`` constant.
         occupancy_weight: weight of the occupancy BCE (0 in stage 3: registration only).
         registration_weight: weight of the chordal loss ‖R_gtᵀ R − I‖²_F (0 in stage 1).
+        conditioning_weight: weight of :func:`~equivreg.train.conditioning_loss` on both clouds'
+            features (stages 2, 3): pushes ``s3 / s1`` of ``Q`` up to ``conditioning_target``.
+        conditioning_target: the singular-value ratio above which the conditioning term is zero.
         fps: draw input points by farthest-point sampling, as ``register`` does (a density lever);
             ``false`` draws them uniformly at random, as the paper.
     """
@@ -54,16 +60,30 @@ class StageConfig:
     queries: int = 2048
     noise: float = 0.01
     lr: float = 1e-4
+    lr_min: float | None = None
     occupancy_weight: float = 1.0
     registration_weight: float = 0.0
+    conditioning_weight: float = 0.0
+    conditioning_target: float = 0.25
     fps: bool = False
 
     def __post_init__(self) -> None:
         lo, hi = self.points
         if self.steps < 0 or self.batch_size < 1 or not 21 <= lo <= hi or self.queries < 1 or self.lr <= 0:
             raise InputError(f"bad stage settings: {self}")
-        if min(self.occupancy_weight, self.registration_weight) < 0:
+        if self.lr_min is not None and not 0 <= self.lr_min <= self.lr:
+            raise InputError(f"lr_min must lie in [0, lr]: {self}")
+        if not 0 < self.conditioning_target <= 1:
+            raise InputError(f"conditioning_target must lie in (0, 1]: {self}")
+        if min(self.occupancy_weight, self.registration_weight, self.conditioning_weight) < 0:
             raise InputError(f"loss weights must be >= 0: {self}")
+
+    def learning_rate(self, step_in_stage: int) -> float:
+        """The learning rate of this stage's step ``step_in_stage`` (0-based)."""
+        if self.lr_min is None:
+            return self.lr
+        t = min(max(step_in_stage / max(self.steps, 1), 0.0), 1.0)
+        return self.lr_min + 0.5 * (self.lr - self.lr_min) * (1.0 + math.cos(math.pi * t))
 
 
 @dataclass(frozen=True)

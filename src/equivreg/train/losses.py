@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 
 from ..geometry import Alignment, chordal_distance, kabsch
 
-__all__ = ["occupancy_loss", "registration_loss", "occupancy_iou"]
+__all__ = ["occupancy_loss", "registration_loss", "conditioning_loss", "occupancy_iou"]
 
 
 def occupancy_loss(logits: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:
@@ -27,6 +29,27 @@ def registration_loss(q_source: torch.Tensor, q_target: torch.Tensor, rotation: 
     """
     alignment = kabsch(q_source, q_target, center=False)
     return chordal_distance(alignment.rotation, rotation.to(alignment.rotation.dtype)).mean(), alignment
+
+
+def conditioning_loss(q: torch.Tensor, target: float = 0.25) -> torch.Tensor:
+    """Hinge on the conditioning of the features ``q [B, C, 3]``: ``mean(relu(log(target · s1 / s3)))``
+    with ``s1 ≥ s2 ≥ s3`` the singular values of ``q``. Zero once ``s3 / s1 ≥ target``.
+
+    Rotation-invariant (``q Rᵀ`` has the same singular values). Mean-pooled VN features tend to
+    collapse towards rank 1 (measured: ``s3 / s1`` ≈ 0.002 after occupancy training), which leaves the
+    rotation about the dominant axis to noise; this term pushes the weak directions up while the
+    registration loss makes them consistent. The eigenvalues of the 3×3 Gram ``qᵀq`` are
+    differentiable without the ``1 / (λi − λj)`` terms of eigenvectors.
+
+    >>> q = torch.eye(3, dtype=torch.float64).repeat(1, 2, 1)  # [1, 6, 3], perfectly conditioned
+    >>> float(conditioning_loss(q))
+    0.0
+    >>> bool(conditioning_loss(torch.tensor([[[1.0, 0, 0], [0, 0.5, 0], [0, 0, 0.01]]])) > 0)
+    True
+    """
+    gram = q.transpose(-1, -2).to(torch.float64) @ q.to(torch.float64)  # [B, 3, 3]
+    lam = torch.linalg.eigvalsh(gram).clamp_min(1e-300)  # ascending: s3², s2², s1²
+    return F.relu(math.log(target) - 0.5 * torch.log(lam[:, 0] / lam[:, 2])).mean()
 
 
 def occupancy_iou(logits: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:

@@ -34,12 +34,12 @@ from ..errors import CheckpointError, InputError
 from ..geometry import rotation_error_deg
 from ..models import DECODER_PRESETS, ENCODER_PRESETS, EquivRegModel, save_checkpoint
 from .config import DataConfig, StageConfig, TrainConfig
-from .losses import occupancy_iou, occupancy_loss, registration_loss
+from .losses import conditioning_loss, occupancy_iou, occupancy_loss, registration_loss
 
 __all__ = ["Trainer", "train"]
 
 METRIC_FIELDS = [
-    "step", "stage", "loss", "occupancy_loss", "registration_loss", "rotation_error_deg", "sv2_over_sv1", "sv3_over_sv1",
+    "step", "stage", "loss", "occupancy_loss", "registration_loss", "conditioning_loss", "rotation_error_deg", "sv2_over_sv1", "sv3_over_sv1",
     "lr", "seconds_per_step", "val_iou", "val_rotation_error_deg",
 ]
 
@@ -62,6 +62,10 @@ class _Step(nn.Module):
         reg, alignment = registration_loss(q_s, q_t, batch["rotation"])
         out["registration_loss"] = reg
         loss = stage.registration_weight * reg
+        if stage.conditioning_weight > 0:
+            cond = 0.5 * (conditioning_loss(q_s, stage.conditioning_target) + conditioning_loss(q_t, stage.conditioning_target))
+            out["conditioning_loss"] = cond
+            loss = loss + stage.conditioning_weight * cond
         if stage.occupancy_weight > 0:
             occ = 0.5 * (
                 occupancy_loss(m.occupancy_logits(batch["source_queries"], q_s), batch["source_occupancy"])
@@ -85,6 +89,40 @@ def _plain(x):
     if isinstance(x, (list, tuple)):
         return [_plain(v) for v in x]
     return x
+
+
+def _changed_settings(old: dict[str, Any], cfg: TrainConfig, step: int) -> list[str]:
+    """The settings of ``cfg`` that a run saved with config ``old`` at ``step`` cannot resume under.
+
+    Seed and data must match. A stage that has not started yet (no batch drawn from it) may change
+    freely; the stage in progress (or the last one finished) may change only its ``steps``, to no
+    fewer than it has done: its batch order does not depend on its length. A stage followed by a
+    started one must match exactly, or the later stages' boundaries would move.
+    """
+    def differs(key: str, skip: tuple[str, ...] = ()) -> bool:
+        a, b = _plain(old.get(key)), _plain(cfg.to_dict()[key])
+        if not (isinstance(a, dict) and isinstance(b, dict)):
+            return a != b
+        fields = dataclasses.fields(DataConfig if key == "data" else StageConfig)
+        defaults = {f.name: _plain(f.default) for f in fields if f.default is not dataclasses.MISSING}
+        # a setting added after the run started counts as its default; worker counts may change
+        return any(a.get(k, defaults.get(k)) != v for k, v in b.items() if k not in ("workers", *skip))
+
+    changed = [k for k in ("seed", "data") if differs(k)]
+    old_stages = [(i, int((old.get(f"stage{i}") or {}).get("steps", 0))) for i in (1, 2, 3)]
+    begin = 0
+    for i, steps in old_stages:
+        key, end = f"stage{i}", begin + steps
+        if steps == 0 or step <= begin:  # never started: anything goes
+            pass
+        elif step <= end:  # in progress, or the last one done
+            new_steps = getattr(cfg, key).steps
+            if differs(key, skip=("steps",)) or new_steps < step - begin:
+                changed.append(key)
+        elif differs(key):
+            changed.append(key)
+        begin = end
+    return changed
 
 
 def _source_split(source: str, split: str | None) -> str | None:
@@ -213,18 +251,8 @@ class Trainer:
         old = payload.get("config", {}) if isinstance(payload, dict) else {}
         if old.get("preset") != self.cfg.preset:
             raise CheckpointError(f"{path}: a run of preset {old.get('preset')!r}, not {self.cfg.preset!r}: use another run_dir")
-        new = self.cfg.to_dict()
-        def differs(key: str) -> bool:
-            a, b = _plain(old.get(key)), _plain(new[key])
-            if not (isinstance(a, dict) and isinstance(b, dict)):
-                return a != b
-            cls = DataConfig if key == "data" else StageConfig
-            defaults = {f.name: _plain(f.default) for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
-            # a setting added after the run started counts as its default; worker counts may change
-            return any(a.get(k, defaults.get(k)) != v for k, v in b.items() if k != "workers")
-
-        changed = [k for k in ("seed", "data", "stage1", "stage2", "stage3") if differs(k)]
-        if changed:  # stage boundaries and batch order would shift under the resumed weights
+        changed = _changed_settings(old, self.cfg, int(payload.get("step", 0)) if isinstance(payload, dict) else 0)
+        if changed:  # batch order and stage boundaries would shift under the resumed weights
             raise CheckpointError(f"{path}: the run was started with other {', '.join(changed)} settings: use another run_dir")
         try:
             self.model.load_state_dict(payload["state_dict"])
@@ -301,11 +329,12 @@ class Trainer:
                 begin = self._stage_start(kind)
                 if self.step >= begin + stage.steps:
                     continue
-                for group in self.optimizer.param_groups:
-                    group["lr"] = stage.lr
                 batches = self._batches(kind, stage, start=self.step - begin)
                 while self.step < begin + stage.steps:
                     t0 = time.perf_counter()
+                    lr = stage.learning_rate(self.step - begin)
+                    for group in self.optimizer.param_groups:
+                        group["lr"] = lr
                     batch = next(batches)
                     out = self.step_module(batch, stage, kind)
                     self.optimizer.zero_grad(set_to_none=True)
@@ -318,7 +347,7 @@ class Trainer:
                         dist.all_reduce(bad)  # every rank stops together
                     if bad > 0:
                         raise RuntimeError(f"loss is not finite at step {self.step} (on some rank): lower the learning rate")
-                    row = {"step": self.step, "stage": kind, "lr": stage.lr, "seconds_per_step": time.perf_counter() - t0, **last}
+                    row = {"step": self.step, "stage": kind, "lr": lr, "seconds_per_step": time.perf_counter() - t0, **last}
                     if self.step % self.cfg.val.every == 0 or self.step == begin + stage.steps:
                         row.update(self._validate_and_keep_best(kind))
                     if self.rank == 0:
