@@ -102,6 +102,11 @@ def test_pair_samples_and_random_counts(procedural):
     assert torch.allclose(cut.square().sum(-1).mean(1).sqrt(), torch.full((2,), 0.5), atol=1e-4)
     with pytest.raises(InputError):
         RandomCounts({"x": (0, 5)})
+    shared = RandomCounts({"source_points": (100, 300), "target_points": (100, 300)}, seed=0, shared=True)
+    for b in make_loader(pairs, batch_size=2, workers=0, collate=shared):  # one density per pair
+        assert b["source_points"].shape == b["target_points"].shape and 100 <= b["source_points"].shape[1] <= 300
+    with pytest.raises(InputError, match="one range"):
+        RandomCounts({"source_points": (100, 300), "target_points": (100, 200)}, shared=True)
 
 
 def test_loader_workers_do_not_change_the_batches(procedural):

@@ -194,19 +194,25 @@ class RandomCounts:
     drawn from the batch's sample indices, so it is reproducible with any number of workers.
     Points come shuffled from the datasets, so a prefix is a uniform subsample; the kept prefix is
     normalised again (and its ``queries``, ``centroid`` and ``scale`` updated), as at inference.
+    ``shared=True`` draws one count for all keys (both clouds of a pair at one density, as
+    ``register`` samples them); the ranges must then be equal.
     """
 
-    def __init__(self, ranges: dict[str, tuple[int, int]], seed: int = 0) -> None:
+    def __init__(self, ranges: dict[str, tuple[int, int]], seed: int = 0, *, shared: bool = False) -> None:
         for key, (lo, hi) in ranges.items():
             if not 1 <= lo <= hi:
                 raise InputError(f"bad point-count range for {key}: {(lo, hi)}")
-        self.ranges, self.seed = ranges, seed
+        if shared and len(set(ranges.values())) > 1:
+            raise InputError(f"shared counts need one range for every key, got {ranges}")
+        self.ranges, self.seed, self.shared = ranges, seed, shared
 
     def __call__(self, samples: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
         batch = torch.utils.data.default_collate(list(samples))
         rng = np.random.default_rng([self.seed, *batch["epoch"].tolist(), *batch["index"].tolist()])
+        n = None
         for key, (lo, hi) in self.ranges.items():
-            n = int(rng.integers(lo, hi + 1))
+            if n is None or not self.shared:
+                n = int(rng.integers(lo, hi + 1))
             if n > batch[key].shape[1]:
                 raise InputError(f"{key}: asked for {n} points, samples hold {batch[key].shape[1]}")
             _renormalize(batch, key.removesuffix("points"), n)

@@ -50,6 +50,9 @@ class StageConfig:
         conditioning_weight: weight of :func:`~equivreg.train.conditioning_loss` on both clouds'
             features (stages 2, 3): pushes ``s3 / s1`` of ``Q`` up to ``conditioning_target``.
         conditioning_target: the singular-value ratio above which the conditioning term is zero.
+        match_points: stages 2, 3: both clouds of a pair get the same (random) count, as ``register``
+            samples them by default (``match_points``); ``false`` draws each cloud's count on its own,
+            so that pairs also differ in density.
         fps: draw input points by farthest-point sampling, as ``register`` does (a density lever);
             ``false`` draws them uniformly at random, as the paper.
     """
@@ -65,6 +68,7 @@ class StageConfig:
     registration_weight: float = 0.0
     conditioning_weight: float = 0.0
     conditioning_target: float = 0.25
+    match_points: bool = False
     fps: bool = False
 
     def __post_init__(self) -> None:

@@ -214,10 +214,10 @@ class Trainer:
             counts = RandomCounts({"points": (lo, hi)}, seed=seed)
         elif kind == 2:
             samples = PairSamples(self.train_shapes, n_points=hi, n_queries=stage.queries, noise=stage.noise, seed=seed, fps=stage.fps)
-            counts = RandomCounts({"source_points": (lo, hi), "target_points": (lo, hi)}, seed=seed)
+            counts = RandomCounts({"source_points": (lo, hi), "target_points": (lo, hi)}, seed=seed, shared=stage.match_points)
         else:
             samples = ScanPairSamples(self.scans, self.scan_train_frames, n_points=hi, noise=stage.noise, seed=seed)
-            counts = RandomCounts({"source_points": (lo, hi), "target_points": (lo, hi)}, seed=seed)
+            counts = RandomCounts({"source_points": (lo, hi), "target_points": (lo, hi)}, seed=seed, shared=stage.match_points)
         sampler = EpochBatches(len(samples), stage.batch_size, seed=seed, rank=self.rank, world=self.world, start=start)
         loader = torch.utils.data.DataLoader(samples, batch_sampler=sampler, num_workers=self.cfg.data.workers, collate_fn=counts)
         for batch in loader:
