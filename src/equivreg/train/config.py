@@ -47,6 +47,8 @@ class StageConfig:
             stage's steps; unset keeps ``lr`` constant.
         occupancy_weight: weight of the occupancy BCE (0 in stage 3: registration only).
         registration_weight: weight of the chordal loss ‖R_gtᵀ R − I‖²_F (0 in stage 1).
+        consistency_weight: weight of :func:`~equivreg.train.consistency_loss`
+            ``‖Q_t − Q_s R_gtᵀ‖² / ½(‖Q_s‖² + ‖Q_t‖²)`` (stages 2, 3): a direct, per-channel signal.
         conditioning_weight: weight of :func:`~equivreg.train.conditioning_loss` on both clouds'
             features (stages 2, 3): pushes ``s3 / s1`` of ``Q`` up to ``conditioning_target``.
         conditioning_target: the singular-value ratio above which the conditioning term is zero.
@@ -66,6 +68,7 @@ class StageConfig:
     lr_min: float | None = None
     occupancy_weight: float = 1.0
     registration_weight: float = 0.0
+    consistency_weight: float = 0.0
     conditioning_weight: float = 0.0
     conditioning_target: float = 0.25
     match_points: bool = False
@@ -79,7 +82,7 @@ class StageConfig:
             raise InputError(f"lr_min must lie in [0, lr]: {self}")
         if not 0 < self.conditioning_target <= 1:
             raise InputError(f"conditioning_target must lie in (0, 1]: {self}")
-        if min(self.occupancy_weight, self.registration_weight, self.conditioning_weight) < 0:
+        if min(self.occupancy_weight, self.registration_weight, self.consistency_weight, self.conditioning_weight) < 0:
             raise InputError(f"loss weights must be >= 0: {self}")
 
     def learning_rate(self, step_in_stage: int) -> float:

@@ -9,7 +9,7 @@ import torch.nn.functional as F
 
 from ..geometry import Alignment, chordal_distance, kabsch
 
-__all__ = ["occupancy_loss", "registration_loss", "conditioning_loss", "occupancy_iou"]
+__all__ = ["occupancy_loss", "registration_loss", "consistency_loss", "conditioning_loss", "occupancy_iou"]
 
 
 def occupancy_loss(logits: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:
@@ -29,6 +29,26 @@ def registration_loss(q_source: torch.Tensor, q_target: torch.Tensor, rotation: 
     """
     alignment = kabsch(q_source, q_target, center=False)
     return chordal_distance(alignment.rotation, rotation.to(alignment.rotation.dtype)).mean(), alignment
+
+
+def consistency_loss(q_source: torch.Tensor, q_target: torch.Tensor, rotation: torch.Tensor) -> torch.Tensor:
+    """How far two clouds' features ``[B, C, 3]`` are from rotating into each other:
+    ``‖Q_t − Q_s R_gtᵀ‖²_F / ½(‖Q_s‖²_F + ‖Q_t‖²_F)`` (mean over the batch; 0 to 4, scale-free).
+
+    If it is 0 and ``Q`` has rank 3, the closed-form alignment returns ``R_gt`` exactly; unlike the
+    chordal loss, its gradient reaches every channel directly, not only through the alignment's three
+    degrees of freedom. Rotation-invariant; pair it with :func:`conditioning_loss`, which keeps it from
+    being met by features that collapse onto one axis.
+
+    >>> q = torch.randn(2, 8, 3, dtype=torch.float64)
+    >>> R = torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]], dtype=torch.float64).expand(2, 3, 3)
+    >>> float(consistency_loss(q, q @ R.transpose(-1, -2), R)) < 1e-20
+    True
+    """
+    q_s, q_t = q_source.to(torch.float64), q_target.to(torch.float64)
+    diff = q_t - q_s @ rotation.to(torch.float64).transpose(-1, -2)  # [B, C, 3]
+    scale = 0.5 * (q_s.square().sum(dim=(-1, -2)) + q_t.square().sum(dim=(-1, -2)))
+    return (diff.square().sum(dim=(-1, -2)) / scale.clamp_min(1e-300)).mean()
 
 
 def conditioning_loss(q: torch.Tensor, target: float = 0.25) -> torch.Tensor:
