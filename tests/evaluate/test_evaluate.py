@@ -109,3 +109,18 @@ def test_register_refine_icp(tmp_path, capsys):
     assert main(["register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--refine", "icp", "--json", "--weights", "init:tiny"]) == 0
     rec = json.loads(capsys.readouterr().out)
     assert rotation_errors(np.asarray(rec["rotation"])[None], R[None])[0] < 0.5
+
+
+def test_method_specs_with_their_own_weights(monkeypatch):
+    from equivreg.errors import InputError
+    from equivreg.evaluate import benchmark
+
+    name, opts = benchmark._method_opts("equivreg+icp@init:tiny", "init:small", 0)
+    assert name == "equivreg+icp" and opts["model"].name == "init:tiny"
+    assert benchmark._method_opts("equivreg", "init:small", 0)[1]["model"].name == "init:small"
+    with pytest.raises(InputError, match="only equivreg"):
+        benchmark._method_opts("icp@init:tiny", None, 0)
+    # scan suites add the 7-Scenes fine-tuned weights when they ship beside the chosen ones
+    monkeypatch.setattr("equivreg.models.available_weights", lambda: ["default", "tiny", "tiny-7scenes"])
+    assert "equivreg@tiny-7scenes" in benchmark.scan_methods("tiny")
+    assert benchmark.scan_methods("init:small") == benchmark.DEFAULT_METHODS

@@ -166,11 +166,15 @@ def _evaluate(cases: list[Case], transforms: list[np.ndarray], rng: np.random.Ge
 
 def _method_opts(method: str, weights: str | None, seed: int) -> tuple[str, dict]:
     """The method to run and its options. equivreg's model is loaded here, once, outside the
-    timings; ``equivreg(knn)`` / ``equivreg(ball)`` are the ablation's two neighbourhoods."""
+    timings; ``equivreg(knn)`` / ``equivreg(ball)`` are the ablation's two neighbourhoods;
+    ``equivreg@NAME`` (or ``equivreg+icp@NAME``) runs with other weights than ``weights``."""
+    method, _, own_weights = method.partition("@")
     name = "equivreg" if method in ("equivreg(knn)", "equivreg(ball)") else method
     if name not in METHODS:
         raise InputError(f"unknown method {method!r}: choose from {', '.join(METHODS)}")
     if not name.startswith("equivreg"):
+        if own_weights:
+            raise InputError(f"{method}@{own_weights}: only equivreg methods take weights")
         return name, {"seed": seed}
     import warnings
 
@@ -178,10 +182,21 @@ def _method_opts(method: str, weights: str | None, seed: int) -> tuple[str, dict
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UntrainedModelWarning)
-        model = load_model(weights)
+        model = load_model(own_weights or weights)
     if method == "equivreg(ball)":
         model.encoder.edge.radius = BALL_RADIUS
     return name, {"model": model, "seed": seed}
+
+
+def scan_methods(weights: str | None) -> tuple[str, ...]:
+    """The default methods for the real-scan suites: as everywhere, plus ``equivreg@W-7scenes`` when
+    weights fine-tuned on 7-Scenes ship beside ``weights`` (the default's name when ``None``)."""
+    from ..models import DEFAULT_WEIGHTS, available_weights
+
+    base = weights or DEFAULT_WEIGHTS
+    if f"{base}-7scenes" not in available_weights():  # also for paths and init: models
+        return DEFAULT_METHODS
+    return (*DEFAULT_METHODS[:2], f"equivreg@{base}-7scenes", *DEFAULT_METHODS[2:])
 
 
 def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tuple[float, ...] = ANGLES,
@@ -189,7 +204,10 @@ def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tup
               progress: bool = True) -> dict[str, Any]:
     """Run one suite: ``{"suite", "dataset", "results": [...], "per_class": {...}}`` (the JSON layout)."""
     if methods is None:
-        methods = ("equivreg(knn)", "equivreg(ball)") if suite == "ablation-neighbours" else DEFAULT_METHODS
+        if suite == "ablation-neighbours":
+            methods = ("equivreg(knn)", "equivreg(ball)")
+        else:
+            methods = scan_methods(weights) if suite.startswith(("7scenes", "3dmatch")) else DEFAULT_METHODS
     cases, label = make_cases(suite, tuple(angles), limit=limit, dataset=dataset, seed=seed)
     if not cases:
         raise InputError(f"{suite}: no pairs (check --limit and the data)")
