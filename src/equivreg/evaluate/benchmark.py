@@ -245,10 +245,11 @@ def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tup
     return {"suite": suite, "dataset": label, "results": results, "per_class": per_class}
 
 
-def run_speed(*, methods: tuple[str, ...] | None = None, pairs: int = 32, weights: str | None = None, seed: int = 0,
+def run_speed(*, methods: tuple[str, ...] | None = None, pairs: int = 32, weights: str | None = None, seed: int = 0, repeats: int = 3,
               progress: bool = True) -> dict[str, Any]:
     """Seconds for one pair alone, and pairs per second over ``pairs`` pairs (batched where the method
-    batches), per method, in one run on ModelNet40 noisy pairs at 180° (1024 points)."""
+    batches), per method, in one run on ModelNet40 noisy pairs at 180° (1024 points); medians of
+    ``repeats`` runs (the machines are shared and noisy)."""
     methods = methods or DEFAULT_METHODS
     cases, label = make_cases("modelnet-noise", (180.0,), limit=pairs, seed=seed)
     data = [(c.pair.source, c.pair.target) for c in cases]
@@ -256,7 +257,8 @@ def run_speed(*, methods: tuple[str, ...] | None = None, pairs: int = 32, weight
     for method in tqdm(methods, desc="speed", unit="method", disable=None if progress else True):
         name, opts = _method_opts(method, weights, seed)
         run_method(name, data[:1], opts)  # warm-up
-        _, single = run_method(name, data[:1], opts)
-        _, per_pair = run_method(name, data, opts)
-        rows.append({"method": method, "seconds_single": single, "pairs_per_s_batched": 1.0 / per_pair, "n": len(data)})
+        single = float(np.median([run_method(name, data[:1], opts)[1] for _ in range(repeats)]))
+        per_pair = float(np.median([run_method(name, data, opts)[1] for _ in range(repeats)]))
+        rows.append({"method": method, "seconds_single": single, "pairs_per_s_batched": 1.0 / per_pair, "n": len(data),
+                     "repeats": repeats})
     return {"suite": "speed", "dataset": f"{label}, modelnet-noise pairs at 180°", "results": rows}

@@ -90,8 +90,12 @@ def format_suite(res: dict[str, Any]) -> str:
 
 def format_speed(res: dict[str, Any]) -> str:
     """The speed table: one pair alone, and batched throughput, per method (same run, same pairs)."""
-    rows = [[r["method"], f"{r['seconds_single'] * 1e3:.1f}", f"{r['pairs_per_s_batched']:.1f}", str(r["n"])] for r in res["results"]]
-    return f"**speed** — {res['dataset']}\n\n" + _table(["method", "ms for one pair", "pairs/s (batched)", "pairs"], rows)
+    ref = next((r["pairs_per_s_batched"] for r in res["results"] if r["method"] == "fpfh-ransac"), None)
+    rows = [[r["method"], f"{r['seconds_single'] * 1e3:.1f}", f"{r['pairs_per_s_batched']:.1f}",
+             f"{r['pairs_per_s_batched'] / ref:.2f}×" if ref else "", str(r["n"])] for r in res["results"]]
+    note = f"\n\nMedians of {res['results'][0].get('repeats', 1)} runs each; the ratio is batched throughput against fpfh-ransac in the same run."
+    return (f"**speed** — {res['dataset']}\n\n"
+            + _table(["method", "ms for one pair", "pairs/s (batched)", "vs fpfh-ransac", "pairs"], rows) + note)
 
 
 def format_quoted(suite: str) -> str:
