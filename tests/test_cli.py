@@ -189,7 +189,7 @@ def test_console_script_separates_stdout_and_stderr(tmp_path):
     np.save(tmp_path / "t.npy", rotated(P, seed=1)[0])
     exe = Path(sys.executable).with_name("equivreg")
     proc = subprocess.run(
-        [str(exe), "register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--json"],
+        [str(exe), "register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--json", "--weights", "init:tiny"],
         capture_output=True, text=True, timeout=300, env={**os.environ, "PYTHONWARNINGS": "default"},
     )
     assert proc.returncode == 0, proc.stderr
