@@ -191,8 +191,7 @@ def register_many(
     rng = np.random.default_rng(seed)
     start = time.perf_counter()
 
-    # Each distinct input (same path or same object) is read, sampled and encoded once, so
-    # registering many scans against one model cloud costs one encoding of it.
+    # Each distinct input (same path or same object) is read and validated once.
     read: dict[object, int] = {}  # distinct input -> index in inputs
     inputs: list[np.ndarray] = []  # every point of each distinct input
     pair_inputs: list[tuple[int, int]] = []
