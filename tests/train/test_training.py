@@ -85,20 +85,18 @@ def test_shipped_configs_load_and_bad_configs_are_refused(tmp_path):
     assert load_config("small").stage2.points == (400, 1200)
     (tmp_path / "a.yaml").write_text("preset: tiny\nstage1:\n  steps: 3\n")
     assert load_config(tmp_path / "a.yaml").stage1.steps == 3
-    (tmp_path / "b.toml").write_text("preset = 'tiny'\n[stage1]\nstep = 3\n")
-    with pytest.raises(InputError, match="unknown settings \\['step'\\]"):
-        load_config(tmp_path / "b.toml")
-    (tmp_path / "c.toml").write_text("preset = \n")
-    with pytest.raises(InputError, match="cannot parse"):
-        load_config(tmp_path / "c.toml")
+    refused = {  # file text -> the error it must give
+        "preset = 'tiny'\n[stage1]\nstep = 3\n": "unknown settings \\['step'\\]",
+        "preset = \n": "cannot parse",
+        "preset = 'tiny'\ncheckpoint_every = 0\n": "checkpoint_every",
+        "preset = 'tiny'\n[stage1]\nsteps = 5\nregistration_weight = 1.0\n": "occupancy only",
+    }
+    for i, (text, match) in enumerate(refused.items()):
+        (tmp_path / f"bad{i}.toml").write_text(text)
+        with pytest.raises(InputError, match=match):
+            load_config(tmp_path / f"bad{i}.toml")
     with pytest.raises(InputError, match="no such config"):
         load_config("nonexistent")
-    (tmp_path / "d.toml").write_text("preset = 'tiny'\ncheckpoint_every = 0\n")
-    with pytest.raises(InputError, match="checkpoint_every"):
-        load_config(tmp_path / "d.toml")
-    (tmp_path / "e.toml").write_text("preset = 'tiny'\n[stage1]\nsteps = 5\nregistration_weight = 1.0\n")
-    with pytest.raises(InputError, match="occupancy only"):
-        load_config(tmp_path / "e.toml")
     (tmp_path / "f.yaml").write_text("preset: tiny\nval:\n")  # an empty section keeps the defaults
     assert load_config(tmp_path / "f.yaml").val.every == 500
 

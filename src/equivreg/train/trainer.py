@@ -102,8 +102,10 @@ def _changed_settings(old: dict[str, Any], cfg: TrainConfig, step: int) -> list[
     fewer than it has done: its batch order does not depend on its length. A stage followed by a
     started one must match exactly, or the later stages' boundaries would move.
     """
+    new = cfg.to_dict()
+
     def differs(key: str, skip: tuple[str, ...] = ()) -> bool:
-        a, b = _plain(old.get(key)), _plain(cfg.to_dict()[key])
+        a, b = _plain(old.get(key)), _plain(new[key])
         if not (isinstance(a, dict) and isinstance(b, dict)):
             return a != b
         fields = dataclasses.fields(DataConfig if key == "data" else StageConfig)
@@ -119,8 +121,7 @@ def _changed_settings(old: dict[str, Any], cfg: TrainConfig, step: int) -> list[
         if steps == 0 or step <= begin:  # never started: anything goes
             pass
         elif step <= end:  # in progress, or the last one done
-            new_steps = getattr(cfg, key).steps
-            if differs(key, skip=("steps",)) or new_steps < step - begin:
+            if differs(key, skip=("steps",)) or new[key]["steps"] < step - begin:
                 changed.append(key)
         elif differs(key):
             changed.append(key)
