@@ -53,7 +53,8 @@ def test_subsampling_keeps_rotated_copies_exact():
     assert res.diagnostics["points"] == [512, 512]
     assert err_deg(res.rotation, R) < 1e-6
     assert np.abs(res.translation - t).max() < 1e-9  # centroids of every point, not of the subsample
-    rand = register(P, Q, model=TINY, points=512, sampling="random")  # random subsets differ: not exact
+    # random subsets differ, so do their features (the principal axes, of every point, would not)
+    rand = register(P, Q, model=TINY, points=512, sampling="random", align="features")
     assert err_deg(rand.rotation, R) > 1e-3
 
 
@@ -155,8 +156,8 @@ def test_votes_average_subset_features():
     Q, R, _ = rotated_copy(P, 180, seed=3)
     one = register(P, Q, model=TINY, points=256)
     assert err_deg(one.rotation, R) < 1e-6 and one.diagnostics["votes"] == [1, 1]
-    many = register(P, Q, model=TINY, points=256, votes=4)
-    again = register(P, Q, model=TINY, points=256, votes=4)
+    many = register(P, Q, model=TINY, points=256, votes=4, align="features")
+    again = register(P, Q, model=TINY, points=256, votes=4, align="features")
     assert many.diagnostics["votes"] == [4, 4] and np.array_equal(many.rotation, again.rotation)  # seeded
     assert not np.allclose(many.rotation, one.rotation)  # other subsets entered the average
     small = register(P[:200], Q[:200], model=TINY, points=256, votes=4)  # nothing to subsample: one vote

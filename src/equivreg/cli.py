@@ -62,6 +62,10 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--match-points", action=argparse.BooleanOptionalAction, default=True,
                    help="subsample both clouds of a pair to the smaller one's count, so that the encoder sees "
                    "one density on both sides (default: on)")
+    p.add_argument("--align", choices=("verify", "features", "axes"), default="verify",
+                   help="verify (default): the feature rotation and the principal-axes rotations, the one with the "
+                   "smallest nearest-neighbour distance wins; features: the paper's closed form (Kabsch on the learned "
+                   "features); axes: principal axes with signs chosen by the features")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -237,6 +241,7 @@ def _cmd_register(args: argparse.Namespace) -> int:
         refine=args.refine,
         votes=args.votes,
         match_points=args.match_points,
+        align=args.align,
     )
     per_pair = (time.perf_counter() - start) / len(files)
     for res in results:

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from . import hypotheses
 from .data.sampling import farthest_point_sample, normalize_cloud, random_sample
 from .errors import InputError
 from .geometry import check_cloud_rank, matrix_to_quaternion
@@ -143,6 +144,7 @@ def register_many(
     refine: Literal["icp"] | None = None,
     votes: int = 1,
     match_points: bool = True,
+    align: Literal["verify", "features", "axes"] = "verify",
 ) -> list[RegistrationResult]:
     """Register many ``(source, target)`` pairs, encoding clouds in batches; results in input order.
 
@@ -169,6 +171,14 @@ def register_many(
         votes: encode clouds larger than ``points`` this many times — the ``sampling`` subset plus
             ``votes − 1`` random ones — and average their features: still equivariant, less sampling
             noise in ``Q`` (for trained models; rotated copies are exact only with ``votes=1``).
+        align: how the rotation is found (:mod:`equivreg.hypotheses`). ``"features"``: the paper's
+            closed form, Kabsch on the encoder's features ``Q``. ``"axes"``: the clouds' principal
+            axes, their signs chosen by ``Q`` (closed form; ``"features"`` where two variances are
+            within :data:`~equivreg.hypotheses.MIN_GAP`). ``"verify"`` (default): the ``"features"``
+            rotation and the four sign choices of the principal axes, the one with the smallest
+            trimmed nearest-neighbour distance wins — robust on shapes (where the axes are sharper than
+            the features) and on partial scans (where the features are). All three are equivariant.
+            ``diagnostics["hypothesis"]`` says which rotation was kept.
         refine: ``"icp"`` refines each global estimate with point-to-plane ICP on every point (local:
             it sharpens a good estimate, it cannot rescue a wrong one); the result's ``diagnostics``
             keep the global estimate as ``global_rotation`` / ``global_translation``.
@@ -179,6 +189,8 @@ def register_many(
         raise InputError(f"points must be positive, got {points}")
     if votes < 1:
         raise InputError(f"votes must be >= 1, got {votes}")
+    if align not in ("verify", "features", "axes"):
+        raise InputError(f"align must be 'verify', 'features' or 'axes', got {align!r}")
     if refine not in (None, "icp"):
         raise InputError(f"refine must be None or 'icp', got {refine!r}")
     if precision == "auto":
@@ -213,6 +225,7 @@ def register_many(
     # Each (input, point count) is sampled and encoded once, so registering many scans against one
     # model cloud costs one encoding of it.
     clouds: list[list[np.ndarray]] = []  # per (input, count): its normalised subsamples (one per vote)
+    samples: list[np.ndarray] = []  # per (input, count): the first subsample, unnormalised (for verification)
     slot_input: list[int] = []  # the input each slot samples
     slots: dict[tuple[int, int | None], int] = {}
     pair_slots: list[tuple[int, int]] = []
@@ -231,6 +244,7 @@ def register_many(
                 if count is not None:
                     subsets += [random_sample(pts, count, rng) for _ in range(votes - 1)]
                 clouds.append([normalize_cloud(sub)[0] for sub in subsets])
+                samples.append(subsets[0])
             ends.append(slots[(inp, count)])
         pair_slots.append((ends[0], ends[1]))
     if not clouds:
@@ -258,16 +272,30 @@ def register_many(
         q_src = torch.stack([features[a] for a, _ in pair_slots])  # [P, C, 3]
         q_tgt = torch.stack([features[b] for _, b in pair_slots])
         alignment = model.align(q_src, q_tgt)
-        resid = (q_tgt - q_src @ alignment.rotation.transpose(-1, -2)).norm(dim=(-1, -2)) / q_tgt.norm(dim=(-1, -2)).clamp_min(1e-300)
+    frames = {inp: hypotheses.principal_frames(pts) for inp, pts in enumerate(inputs)} if align != "features" else {}
     results = []
     for i, (a, b) in enumerate(pair_slots):
         R = alignment.rotation[i].numpy()
         src_pts, tgt_pts = inputs[slot_input[a]], inputs[slot_input[b]]
+        kept = "features"
+        if align != "features":
+            (vals_s, axes_s), (vals_t, axes_t) = frames[slot_input[a]], frames[slot_input[b]]
+            qs, qt = q_src[i].numpy(), q_tgt[i].numpy()
+            if align == "axes":
+                if hypotheses.relative_gap(0.5 * (vals_s + vals_t)) >= hypotheses.MIN_GAP:
+                    R, kept = hypotheses.feature_signed_axes(qs, qt, axes_s, axes_t), "axes"
+            else:
+                cands = [R, *hypotheses.axes_rotations(axes_s, axes_t)]
+                best, _ = hypotheses.select(samples[a], samples[b], cands)
+                R, kept = cands[best], "features" if best == 0 else "axes"
+        qs_t, qt_t = q_src[i], q_tgt[i]
+        resid = float((qt_t - qs_t @ torch.from_numpy(R).T).norm() / qt_t.norm().clamp_min(1e-300))
         c_src, c_tgt = src_pts.mean(axis=0), tgt_pts.mean(axis=0)  # of every point: the translation's best estimate
         s = alignment.singular_values[i].numpy()
         confidence = float((s[1] + s[2]) / (2.0 * s[0])) if s[0] > 0 else 0.0
         t = c_tgt - R @ c_src
-        diagnostics = {"model": model.name, "points": [len(clouds[a][0]), len(clouds[b][0])], "votes": [len(clouds[a]), len(clouds[b])]}
+        diagnostics = {"model": model.name, "points": [len(clouds[a][0]), len(clouds[b][0])], "votes": [len(clouds[a]), len(clouds[b])],
+                       "align": align, "hypothesis": kept}
         if refine:
             from .refine import refine_icp
 
@@ -282,7 +310,7 @@ def register_many(
                 translation=t,
                 singular_values=s,
                 confidence=confidence,
-                residual=float(resid[i]),
+                residual=resid,
                 seconds=0.0,
                 source=labels[i][0],
                 target=labels[i][1],

@@ -124,3 +124,18 @@ def test_method_specs_with_their_own_weights(monkeypatch):
     monkeypatch.setattr("equivreg.models.available_weights", lambda: ["default", "tiny", "tiny-7scenes"])
     assert "equivreg@tiny-7scenes" in benchmark.scan_methods("tiny")
     assert benchmark.scan_methods("init:small") == benchmark.DEFAULT_METHODS
+
+
+def test_method_variants():
+    from equivreg.errors import InputError
+    from equivreg.evaluate import benchmark
+
+    name, opts = benchmark._method_opts("equivreg(features)@init:tiny", None, 0)
+    assert name == "equivreg" and opts["align"] == "features" and opts["model"].name == "init:tiny"
+    assert benchmark._method_opts("equivreg+icp(axes)", "init:tiny", 0)[1]["align"] == "axes"
+    name, opts = benchmark._method_opts("equivreg(ball)", "init:tiny", 0)
+    assert opts["align"] == "features" and opts["model"].encoder.edge.radius == benchmark.BALL_RADIUS
+    assert "align" not in benchmark._method_opts("equivreg", "init:tiny", 0)[1]  # register's default
+    for bad in ("equivreg(pca)", "icp(features)", "equivreg(features"):
+        with pytest.raises(InputError, match="unknown method"):
+            benchmark._method_opts(bad, "init:tiny", 0)

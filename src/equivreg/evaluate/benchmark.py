@@ -20,6 +20,7 @@ equivreg's is the centroids' offset). Suites:
 from __future__ import annotations
 
 import os
+import warnings
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,7 +87,9 @@ def _shape_dataset(dataset: str):
     if dataset == "modelnet40":
         return ModelNetResampledDataset(root / "modelnet40_normal_resampled_subset", split="test"), "ModelNet40 subset (156 shapes, test list)"
     if dataset == "modelnet10":
-        cfg = PrepareConfig(surface_points=10_000, query_points=1)
+        # Only the surface is used; the labelling insists on some inside query, which near-surface
+        # queries give any closed shape (a single uniform query missed thin ones).
+        cfg = PrepareConfig(surface_points=10_000, query_points=1, near_surface_points=256)
         return SourceDataset(root / "modelnet10_voxels" / "modelnet10_vox32.npz", cfg, split="test"), "ModelNet10 test split (voxels 32³)"
     raise InputError(f"unknown dataset {dataset!r}: modelnet40 or modelnet10")
 
@@ -103,12 +106,20 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
         chosen = evenly_spaced(len(shapes), limit)
         if len(chosen) < len(shapes):
             label = f"{label}; {len(chosen)} of them, evenly spread"
+        skipped = []
         for i in chosen:
-            rec = shapes[i]
+            try:
+                rec = shapes[i]
+            except InputError as exc:  # e.g. an empty ModelNet10 voxel grid: no surface to sample
+                skipped.append(str(exc))
+                continue
             for cond in conditions:
                 for angle in angle_list:
                     pair = _shift(CONDITIONS[cond](rec.surface, rng, float(angle)), rng)
                     cases.append(Case(pair, float(angle), rec.category, _dense(rec.surface, rng), cond))
+        if skipped:
+            label = f"{label}; {len(skipped)} unusable shape(s) skipped"
+            warnings.warn(f"{suite}: skipped {len(skipped)} unusable shape(s): {'; '.join(skipped[:3])}", stacklevel=2)
         return cases, label
     root = data_root()
     if suite.startswith("7scenes"):
@@ -164,28 +175,43 @@ def _evaluate(cases: list[Case], transforms: list[np.ndarray], rng: np.random.Ge
     return out
 
 
+#: ``equivreg(VARIANT)``: the neighbourhoods of the supplement's ablation (on the paper's closed
+#: form, the features being what it compares) or one of ``register``'s ``align`` modes.
+_VARIANTS = {
+    "knn": {"align": "features"},
+    "ball": {"align": "features", "radius": BALL_RADIUS},
+    "features": {"align": "features"},
+    "axes": {"align": "axes"},
+    "verify": {"align": "verify"},
+}
+
+
 def _method_opts(method: str, weights: str | None, seed: int) -> tuple[str, dict]:
     """The method to run and its options. equivreg's model is loaded here, once, outside the
-    timings; ``equivreg(knn)`` / ``equivreg(ball)`` are the ablation's two neighbourhoods;
+    timings; ``equivreg(VARIANT)`` picks a neighbourhood or alignment (:data:`_VARIANTS`);
     ``equivreg@NAME`` (or ``equivreg+icp@NAME``) runs with other weights than ``weights``."""
     method, _, own_weights = method.partition("@")
-    name = "equivreg" if method in ("equivreg(knn)", "equivreg(ball)") else method
-    if name not in METHODS:
-        raise InputError(f"unknown method {method!r}: choose from {', '.join(METHODS)}")
+    name, paren, variant = method.partition("(")
+    if paren and not variant.endswith(")"):
+        name = method  # unbalanced: not a method
+    variant = variant.removesuffix(")")
+    if name not in METHODS or (variant and (not name.startswith("equivreg") or variant not in _VARIANTS)):
+        variants = ", ".join(f"equivreg({v})" for v in _VARIANTS)
+        raise InputError(f"unknown method {method!r}: choose from {', '.join(METHODS)} (and {variants})")
     if not name.startswith("equivreg"):
         if own_weights:
             raise InputError(f"{method}@{own_weights}: only equivreg methods take weights")
         return name, {"seed": seed}
-    import warnings
 
     from ..models import UntrainedModelWarning, load_model
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UntrainedModelWarning)
         model = load_model(own_weights or weights)
-    if method == "equivreg(ball)":
-        model.encoder.edge.radius = BALL_RADIUS
-    return name, {"model": model, "seed": seed}
+    opts = dict(_VARIANTS.get(variant, {}))
+    if "radius" in opts:
+        model.encoder.edge.radius = opts.pop("radius")
+    return name, {"model": model, "seed": seed, **opts}
 
 
 def scan_methods(weights: str | None) -> tuple[str, ...]:

@@ -15,8 +15,11 @@ Parameters of the classical methods are set once from the target's point spacing
                     distance 3 d̄
 ``fpfh-ransac+icp`` ``fpfh-ransac`` refined by point-to-plane ICP (threshold 3 d̄)
 ``pca``             principal axes of both clouds, signs fixed by the third moment along each axis
-``equivreg``        the closed-form feature alignment (batched, one forward pass per point count)
+``equivreg``        ``register``'s default (batched, one forward pass per point count): the feature
+                    alignment and the principal-axes hypotheses, verified by nearest-neighbour distance
 ``equivreg+icp``    ``equivreg`` refined by point-to-plane ICP (threshold 3 d̄)
+``equivreg(features)`` the paper's closed form alone: Kabsch on the learned features
+``equivreg(axes)``  principal axes, their signs chosen by the learned features (closed form)
 ==================  ==========================================================================
 """
 
@@ -109,7 +112,8 @@ def pca(source: np.ndarray, target: np.ndarray) -> np.ndarray:
 def _equivreg(pairs: Sequence[Pair], opts: dict) -> list[np.ndarray]:
     from ..registration import register_many
 
-    results = register_many(list(pairs), model=opts.get("model"), points=opts.get("points", 1024), seed=opts.get("seed", 0))
+    results = register_many(list(pairs), model=opts.get("model"), points=opts.get("points", 1024), seed=opts.get("seed", 0),
+                            align=opts.get("align", "verify"))
     return [r.transform for r in results]
 
 
@@ -131,7 +135,7 @@ METHODS: dict[str, Method] = {
     "fpfh-ransac+icp": Method("fpfh-ransac+icp", _per_pair(_then_icp(fpfh_ransac))),
     "pca": Method("pca", _per_pair(pca)),
 }
-DEFAULT_METHODS = ("equivreg", "equivreg+icp", "icp", "icp-plane", "fpfh-ransac", "fgr", "fpfh-ransac+icp", "pca")
+DEFAULT_METHODS = ("equivreg", "equivreg+icp", "equivreg(features)", "icp", "icp-plane", "fpfh-ransac", "fgr", "fpfh-ransac+icp", "pca")
 
 
 def run_method(name: str, pairs: Sequence[Pair], opts: dict) -> tuple[list[np.ndarray], float]:
