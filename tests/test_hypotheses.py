@@ -93,3 +93,10 @@ def test_align_is_checked():
     P = asymmetric_cloud(300, seed=13)
     with pytest.raises(InputError, match="align"):
         register(P, P, model="init:tiny", align="pca")
+
+
+def test_refine_keeps_the_best_refined_hypothesis():
+    src, tgt, R = _noisy_pair(14)
+    res = register(src, tgt + [0.5, -0.2, 0.1], model="init:tiny", refine="icp")
+    assert res.diagnostics["refine"] == "icp" and res.diagnostics["hypothesis"] in ("features", "axes")
+    assert _err(res.rotation, R) < 0.5 and np.abs(res.translation - [0.5, -0.2, 0.1]).max() < 0.02

@@ -146,8 +146,11 @@ def build_parser() -> argparse.ArgumentParser:
         "translation. Data: $EQUIVREG_DATA or ../shared/data.",
     )
     bench.add_argument("suite", help="a suite name, speed, or all")
-    bench.add_argument("--methods", help="comma-separated (default: all): " + "equivreg, equivreg+icp, icp, icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, pca; "
-                       "equivreg@WEIGHTS runs equivreg with other weights (e.g. equivreg@tiny-7scenes)")
+    bench.add_argument("--methods", help="comma-separated (default: all): equivreg, equivreg+icp, equivreg(features), icp, "
+                       "icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, pca. equivreg is register's default (feature and "
+                       "principal-axes hypotheses, verified); equivreg(features) the paper's closed form alone, "
+                       "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; "
+                       "equivreg@WEIGHTS runs with other weights (e.g. equivreg@tiny-7scenes)")
     bench.add_argument("--angles", default="0,30,60,90,120,150,180", help="max initial angles (default 0,30,...,180)")
     bench.add_argument("--limit", type=int, help="shapes / frames / fragment pairs per suite (evenly spread; default all)")
     bench.add_argument("--weights", default="default", metavar="NAME|PATH", help=WEIGHTS_HELP)

@@ -68,28 +68,35 @@ def _trimmed_mean(d: np.ndarray, trim: float) -> float:
     return float(np.sort(d)[: max(1, int(trim * len(d)))].mean())
 
 
-def alignment_score(source: np.ndarray, target: np.ndarray, rotation: np.ndarray, *, trim: float = 0.9,
-                    trees: tuple[cKDTree, cKDTree] | None = None) -> float:
-    """How far the centred clouds lie apart after ``rotation``: the mean nearest-neighbour distance,
-    source to target plus target to source, each over its closest ``trim`` fraction (so partial
-    overlap and outliers do not decide). ``trees``: KD-trees of the centred source and target.
+def alignment_score(source: np.ndarray, target: np.ndarray, rotation: np.ndarray, translation: np.ndarray | None = None,
+                    *, trim: float = 0.9, trees: tuple[cKDTree, cKDTree] | None = None) -> float:
+    """How far the clouds lie apart after ``target ≈ source @ rotation.T + translation`` (default: the
+    translation that aligns the centroids): the mean nearest-neighbour distance, source to target
+    plus target to source, each over its closest ``trim`` fraction (so partial overlap and outliers
+    do not decide). ``trees``: KD-trees of ``source`` and ``target``, when already built.
 
     Symmetric because one direction alone lets a sparse or partial cloud hide inside a wrong pose of
     the other (on ModelNet10 resampled pairs it chose fewer flipped poses: 10 % against 12 %).
     """
-    src, tgt = source - source.mean(axis=0), target - target.mean(axis=0)
-    tree_s, tree_t = trees if trees is not None else (cKDTree(src), cKDTree(tgt))
-    return _trimmed_mean(tree_t.query(src @ rotation.T)[0], trim) + _trimmed_mean(tree_s.query(tgt @ rotation)[0], trim)
+    if translation is None:
+        translation = target.mean(axis=0) - rotation @ source.mean(axis=0)
+    tree_s, tree_t = trees if trees is not None else (cKDTree(source), cKDTree(target))
+    forward = tree_t.query(source @ rotation.T + translation)[0]
+    backward = tree_s.query((target - translation) @ rotation)[0]
+    return _trimmed_mean(forward, trim) + _trimmed_mean(backward, trim)
 
 
-def select(source: np.ndarray, target: np.ndarray, candidates: Sequence[np.ndarray]) -> tuple[int, list[float]]:
-    """Index of the candidate rotation with the lowest :func:`alignment_score`, and every score.
+def select(source: np.ndarray, target: np.ndarray, candidates: Sequence[np.ndarray],
+           translations: Sequence[np.ndarray] | None = None) -> tuple[int, list[float]]:
+    """Index of the candidate rotation (with its ``translations``; default: centroids aligned) with the
+    lowest :func:`alignment_score`, and every score.
 
     >>> rng = np.random.default_rng(0); src = rng.normal(size=(200, 3)) * [3, 2, 1]
     >>> R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
     >>> select(src, src @ R.T, [np.eye(3), R])[0]
     1
     """
-    trees = (cKDTree(source - source.mean(axis=0)), cKDTree(target - target.mean(axis=0)))
-    scores = [alignment_score(source, target, R, trees=trees) for R in candidates]
+    trees = (cKDTree(source), cKDTree(target))
+    ts = [None] * len(candidates) if translations is None else translations
+    scores = [alignment_score(source, target, R, t, trees=trees) for R, t in zip(candidates, ts)]
     return int(np.argmin(scores)), scores

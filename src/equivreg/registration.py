@@ -181,7 +181,10 @@ def register_many(
             ``diagnostics["hypothesis"]`` says which rotation was kept.
         refine: ``"icp"`` refines each global estimate with point-to-plane ICP on every point (local:
             it sharpens a good estimate, it cannot rescue a wrong one); the result's ``diagnostics``
-            keep the global estimate as ``global_rotation`` / ``global_translation``.
+            keep the global estimate as ``global_rotation`` / ``global_translation``. With
+            ``align="verify"`` every hypothesis is refined and the best fit after refinement is kept:
+            once the right pose has converged, a wrong flip of a nearly symmetric shape fits visibly
+            worse (five ICP runs instead of one).
     """
     if not isinstance(model, EquivRegModel):
         model = load_model(model)
@@ -277,33 +280,36 @@ def register_many(
     for i, (a, b) in enumerate(pair_slots):
         R = alignment.rotation[i].numpy()
         src_pts, tgt_pts = inputs[slot_input[a]], inputs[slot_input[b]]
-        kept = "features"
+        cands, names = [R], ["features"]  # the global hypotheses
         if align != "features":
             (vals_s, axes_s), (vals_t, axes_t) = frames[slot_input[a]], frames[slot_input[b]]
-            qs, qt = q_src[i].numpy(), q_tgt[i].numpy()
             if align == "axes":
                 if hypotheses.relative_gap(0.5 * (vals_s + vals_t)) >= hypotheses.MIN_GAP:
-                    R, kept = hypotheses.feature_signed_axes(qs, qt, axes_s, axes_t), "axes"
+                    cands, names = [hypotheses.feature_signed_axes(q_src[i].numpy(), q_tgt[i].numpy(), axes_s, axes_t)], ["axes"]
             else:
-                cands = [R, *hypotheses.axes_rotations(axes_s, axes_t)]
-                best, _ = hypotheses.select(samples[a], samples[b], cands)
-                R, kept = cands[best], "features" if best == 0 else "axes"
-        qs_t, qt_t = q_src[i], q_tgt[i]
-        resid = float((qt_t - qs_t @ torch.from_numpy(R).T).norm() / qt_t.norm().clamp_min(1e-300))
+                cands += list(hypotheses.axes_rotations(axes_s, axes_t))
+                names += ["axes"] * 4
+        best = hypotheses.select(samples[a], samples[b], cands)[0] if len(cands) > 1 else 0
+        R = cands[best]
+        resid = float((q_tgt[i] - q_src[i] @ torch.from_numpy(R).T).norm() / q_tgt[i].norm().clamp_min(1e-300))
         c_src, c_tgt = src_pts.mean(axis=0), tgt_pts.mean(axis=0)  # of every point: the translation's best estimate
         s = alignment.singular_values[i].numpy()
         confidence = float((s[1] + s[2]) / (2.0 * s[0])) if s[0] > 0 else 0.0
         t = c_tgt - R @ c_src
         diagnostics = {"model": model.name, "points": [len(clouds[a][0]), len(clouds[b][0])], "votes": [len(clouds[a]), len(clouds[b])],
-                       "align": align, "hypothesis": kept}
+                       "align": align, "hypothesis": names[best]}
         if refine:
             from .refine import refine_icp
 
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R, t
-            T = refine_icp(src_pts, tgt_pts, T)
-            diagnostics |= {"global_rotation": R.tolist(), "global_translation": t.tolist(), "refine": "icp"}
-            R, t = T[:3, :3].copy(), T[:3, 3].copy()
+            refined = []
+            for Rc in cands:
+                T = np.eye(4)
+                T[:3, :3], T[:3, 3] = Rc, c_tgt - Rc @ c_src
+                refined.append(refine_icp(src_pts, tgt_pts, T))
+            if len(refined) > 1:  # refined, a wrong flip of a nearly symmetric shape fits visibly worse
+                best = hypotheses.select(samples[a], samples[b], [T[:3, :3] for T in refined], [T[:3, 3] for T in refined])[0]
+            diagnostics |= {"global_rotation": R.tolist(), "global_translation": t.tolist(), "refine": "icp", "hypothesis": names[best]}
+            R, t = refined[best][:3, :3].copy(), refined[best][:3, 3].copy()
         results.append(
             RegistrationResult(
                 rotation=R,

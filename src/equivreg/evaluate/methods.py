@@ -17,7 +17,8 @@ Parameters of the classical methods are set once from the target's point spacing
 ``pca``             principal axes of both clouds, signs fixed by the third moment along each axis
 ``equivreg``        ``register``'s default (batched, one forward pass per point count): the feature
                     alignment and the principal-axes hypotheses, verified by nearest-neighbour distance
-``equivreg+icp``    ``equivreg`` refined by point-to-plane ICP (threshold 3 d̄)
+``equivreg+icp``    ``register(refine="icp")``: each of ``equivreg``'s hypotheses refined by
+                    point-to-plane ICP (threshold 3 d̄), the best fit kept
 ``equivreg(features)`` the paper's closed form alone: Kabsch on the learned features
 ``equivreg(axes)``  principal axes, their signs chosen by the learned features (closed form)
 ==================  ==========================================================================
@@ -109,16 +110,16 @@ def pca(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
-def _equivreg(pairs: Sequence[Pair], opts: dict) -> list[np.ndarray]:
+def _equivreg(pairs: Sequence[Pair], opts: dict, refine: str | None = None) -> list[np.ndarray]:
     from ..registration import register_many
 
     results = register_many(list(pairs), model=opts.get("model"), points=opts.get("points", 1024), seed=opts.get("seed", 0),
-                            align=opts.get("align", "verify"))
+                            align=opts.get("align", "verify"), refine=refine)
     return [r.transform for r in results]
 
 
 def _equivreg_icp(pairs: Sequence[Pair], opts: dict) -> list[np.ndarray]:
-    return [refine_icp(s, t, T) for (s, t), T in zip(pairs, _equivreg(pairs, opts))]
+    return _equivreg(pairs, opts, refine="icp")
 
 
 def _then_icp(fn: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
