@@ -123,6 +123,22 @@ def test_knn_excludes_self_and_is_nearest():
     assert torch.equal(idx.sort(dim=-1).values, d.topk(5, dim=-1, largest=False).indices.sort(dim=-1).values)
 
 
+def test_kdtree_search_matches_the_dense_one_with_duplicates():
+    """The CPU path (k-d trees) and the dense path find the same neighbours, duplicates included."""
+    from equivreg.nn._edge import _nearest, _nearest_kdtree
+
+    p = points(n=100).double()
+    p[:, 10:14] = p[:, 3:4]  # five copies of point 3: self must go, the other copies stay
+    (d_kd, i_kd), (d_dense, i_dense) = _nearest_kdtree(p, 8), _nearest(p, 8)
+    assert not bool((i_kd == torch.arange(100).view(1, 100, 1)).any())
+    assert torch.allclose(d_kd, d_dense, atol=1e-12)
+    assert set(i_kd[0, 3].tolist()) >= {10, 11, 12, 13}
+    many = p.clone()
+    many[:, 20:40] = p[:, 50:51]  # 21 coincident points, more than m + 1: still m neighbours, self excluded
+    d, i = _nearest_kdtree(many, 8)
+    assert i.shape == (2, 100, 8) and not bool((i == torch.arange(100).view(1, 100, 1)).any()) and float(d[:, 25].max()) == 0.0
+
+
 def test_ball_indices_stay_in_the_ball_when_it_is_full():
     p = points(n=200)
     idx = ball_indices(p, 4, radius=1.0, generator=torch.Generator().manual_seed(0))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -34,6 +35,24 @@ def _nearest(points: torch.Tensor, m: int, score=None) -> tuple[torch.Tensor, to
     return torch.cat(vals, dim=1), torch.cat(idxs, dim=1)
 
 
+def _nearest_kdtree(points: torch.Tensor, m: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`_nearest` without a score, by k-d trees (scipy; CPU): ``O(N log N)`` instead of the
+    ``N × N`` distance matrix, and distances in float64. Self is dropped by index, so duplicate
+    points (which may come first) stay neighbours as with the dense search."""
+    from scipy.spatial import cKDTree
+
+    b, n, _ = points.shape
+    vals, idxs = [], []
+    for cloud in points.detach().to(torch.float64).numpy():
+        d, i = cKDTree(cloud).query(cloud, k=m + 1, workers=-1)  # [N, m + 1] ascending
+        keep = i != np.arange(n)[:, None]
+        keep[~(~keep).any(axis=1), m] = False  # self not among them (≥ m + 1 duplicates): drop the last
+        vals.append(d[keep].reshape(n, m) ** 2)
+        idxs.append(i[keep].reshape(n, m))
+    d2 = torch.from_numpy(np.stack(vals)).to(points.dtype)
+    return d2, torch.from_numpy(np.stack(idxs))
+
+
 #: Extra nearest candidates examined for ties at the k-th neighbour (a square grid ties 8 at once).
 _TIE_CANDIDATES = 16
 
@@ -51,7 +70,9 @@ def knn_indices(points: torch.Tensor, k: int) -> torch.Tensor:
     [[1, 0, 1]]
     """
     with torch.no_grad():
-        d2c, idx = _nearest(points, min(k + _TIE_CANDIDATES, points.shape[1] - 1))  # [B, N, K'] ascending
+        m = min(k + _TIE_CANDIDATES, points.shape[1] - 1)
+        search = _nearest_kdtree if points.device.type == "cpu" else _nearest
+        d2c, idx = search(points, m)  # [B, N, K'] ascending
         centred = points - points.mean(dim=1, keepdim=True)
         r2 = (centred * centred).sum(dim=-1)  # [B, N] rotation- and order-invariant tie key
         tol = 1e-9 if points.dtype == torch.float64 else 1e-5
