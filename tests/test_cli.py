@@ -16,7 +16,7 @@ from equivreg.io import read_points
 from .conftest import asymmetric_cloud
 from .test_io import POINT_FORMATS, write_points
 
-JSON_KEYS = {"source", "target", "rotation", "translation", "quaternion", "confidence", "seconds"}
+JSON_KEYS = {"source", "target", "rotation", "translation", "quaternion", "confidence", "seconds", "hypothesis", "fit"}
 
 
 def run(capsys, *argv):

@@ -75,6 +75,9 @@ def test_verify_and_axes_beat_untrained_features_under_noise():
     assert verified.diagnostics["align"] == "verify" and verified.diagnostics["hypothesis"] == "axes"
     assert _err(axes.rotation, R) < 1.0 and _err(verified.rotation, R) < 1.0
     assert _err(feats.rotation, R) > 2.0 * _err(verified.rotation, R)
+    sigma = 0.02 * np.sqrt((src**2).sum(axis=1).mean())
+    assert 0.0 < verified.diagnostics["fit"] < 20 * sigma and feats.diagnostics["fit"] is None  # input units
+    assert verified.to_dict()["hypothesis"] == "axes"
 
 
 def test_axes_fall_back_to_features_when_variances_tie():

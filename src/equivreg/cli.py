@@ -87,7 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
         "fully overlapping clouds).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="JSON keys: source, target, rotation (3x3, row-major, target ≈ R·source), translation, "
-        "quaternion (w, x, y, z), confidence, residual, singular_values, seconds.\n"
+        "quaternion (w, x, y, z), confidence, residual, singular_values, seconds, hypothesis (features or axes: "
+        "which rotation --align kept), fit (its mean nearest-neighbour distance, input units; null if only one).\n"
         "--pairs CSV: header 'source,target'; relative paths are taken from the CSV's folder; "
         "results print one per line in input order.",
     )
@@ -211,6 +212,9 @@ def _print_text(res) -> None:  # noqa: ANN001
     q = res.quaternion
     print(f"rotation angle: {res.angle_deg:.4f} deg   quaternion (w, x, y, z): [{q[0]:.9f}, {q[1]:.9f}, {q[2]:.9f}, {q[3]:.9f}]")
     print(f"confidence: {res.confidence:.3f}   feature residual: {res.residual:.2e}   time: {res.seconds:.3f} s")
+    fit = res.diagnostics.get("fit")
+    fit_text = "" if fit is None else f"   fit (mean nearest-neighbour distance): {fit:.4g}"
+    print(f"hypothesis kept: {res.diagnostics.get('hypothesis')} ({res.diagnostics.get('align')}){fit_text}")
 
 
 def _cmd_register(args: argparse.Namespace) -> int:

@@ -84,6 +84,8 @@ class RegistrationResult:
             "residual": self.residual,
             "singular_values": self.singular_values.tolist(),
             "seconds": self.seconds,
+            "hypothesis": self.diagnostics.get("hypothesis"),
+            "fit": self.diagnostics.get("fit"),
         }
 
 
@@ -178,7 +180,9 @@ def register_many(
             rotation and the four sign choices of the principal axes, the one with the smallest
             trimmed nearest-neighbour distance wins — robust on shapes (where the axes are sharper than
             the features) and on partial scans (where the features are). All three are equivariant.
-            ``diagnostics["hypothesis"]`` says which rotation was kept.
+            ``diagnostics["hypothesis"]`` says which rotation was kept, ``diagnostics["fit"]`` its
+            :func:`~equivreg.hypotheses.alignment_score` (in the input's units; ``None`` when only one
+            hypothesis was formed).
         refine: ``"icp"`` refines each global estimate with point-to-plane ICP on every point (local:
             it sharpens a good estimate, it cannot rescue a wrong one); the result's ``diagnostics``
             keep the global estimate as ``global_rotation`` / ``global_translation``. With
@@ -289,7 +293,7 @@ def register_many(
             else:
                 cands += list(hypotheses.axes_rotations(axes_s, axes_t))
                 names += ["axes"] * 4
-        best = hypotheses.select(samples[a], samples[b], cands)[0] if len(cands) > 1 else 0
+        best, scores = hypotheses.select(samples[a], samples[b], cands) if len(cands) > 1 else (0, [None])
         R = cands[best]
         resid = float((q_tgt[i] - q_src[i] @ torch.from_numpy(R).T).norm() / q_tgt[i].norm().clamp_min(1e-300))
         c_src, c_tgt = src_pts.mean(axis=0), tgt_pts.mean(axis=0)  # of every point: the translation's best estimate
@@ -297,7 +301,7 @@ def register_many(
         confidence = float((s[1] + s[2]) / (2.0 * s[0])) if s[0] > 0 else 0.0
         t = c_tgt - R @ c_src
         diagnostics = {"model": model.name, "points": [len(clouds[a][0]), len(clouds[b][0])], "votes": [len(clouds[a]), len(clouds[b])],
-                       "align": align, "hypothesis": names[best]}
+                       "align": align, "hypothesis": names[best], "fit": scores[best]}
         if refine:
             from .refine import refine_icp
 
@@ -307,8 +311,9 @@ def register_many(
                 T[:3, :3], T[:3, 3] = Rc, c_tgt - Rc @ c_src
                 refined.append(refine_icp(src_pts, tgt_pts, T))
             if len(refined) > 1:  # refined, a wrong flip of a nearly symmetric shape fits visibly worse
-                best = hypotheses.select(samples[a], samples[b], [T[:3, :3] for T in refined], [T[:3, 3] for T in refined])[0]
-            diagnostics |= {"global_rotation": R.tolist(), "global_translation": t.tolist(), "refine": "icp", "hypothesis": names[best]}
+                best, scores = hypotheses.select(samples[a], samples[b], [T[:3, :3] for T in refined], [T[:3, 3] for T in refined])
+            diagnostics |= {"global_rotation": R.tolist(), "global_translation": t.tolist(), "refine": "icp",
+                            "hypothesis": names[best], "fit": scores[best] if len(refined) > 1 else None}
             R, t = refined[best][:3, :3].copy(), refined[best][:3, 3].copy()
         results.append(
             RegistrationResult(
