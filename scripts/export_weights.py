@@ -29,6 +29,8 @@ def benchmark_section(results: Path, name: str) -> str:
     command = head.split("`")[1] if "`" in head else "?"
     page_weights = head.split("weights `")[1].split("`")[0] if "weights `" in head else None
     lines = ["", f"## Benchmark (`{command}`; full tables in `docs/results.md`)", "",
+             "`equivreg` is `register`'s default (`--align verify`: feature and principal-axes hypotheses, verified); "
+             "`equivreg(features)` the paper's closed form alone; `+icp` refines every hypothesis.", "",
              "| suite | data | method | max angle | mean (°) | median (°) | recall 5° | pairs |", "|---|---|---|---|---|---|---|---|"]
     for path in sorted((results / "json").glob("*.json")):
         res = json.loads(path.read_text())
