@@ -6,6 +6,7 @@ import dataclasses
 import os
 import time
 from collections import defaultdict
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, Union
@@ -280,11 +281,11 @@ def register_many(
         q_tgt = torch.stack([features[b] for _, b in pair_slots])
         alignment = model.align(q_src, q_tgt)
     frames = {inp: hypotheses.principal_frames(pts) for inp, pts in enumerate(inputs)} if align != "features" else {}
-    results = []
-    for i, (a, b) in enumerate(pair_slots):
-        R = alignment.rotation[i].numpy()
-        src_pts, tgt_pts = inputs[slot_input[a]], inputs[slot_input[b]]
-        cands, names = [R], ["features"]  # the global hypotheses
+
+    def choose(i: int) -> tuple[list[np.ndarray], list[str], int, list[float | None]]:
+        """Pair ``i``'s global hypotheses, names, the kept one and every score."""
+        a, b = pair_slots[i]
+        cands, names = [alignment.rotation[i].numpy()], ["features"]
         if align != "features":
             (vals_s, axes_s), (vals_t, axes_t) = frames[slot_input[a]], frames[slot_input[b]]
             if align == "axes":
@@ -294,6 +295,15 @@ def register_many(
                 cands += list(hypotheses.axes_rotations(axes_s, axes_t))
                 names += ["axes"] * 4
         best, scores = hypotheses.select(samples[a], samples[b], cands) if len(cands) > 1 else (0, [None])
+        return cands, names, best, scores
+
+    # The k-d tree queries release the GIL: pairs are verified on every core at once.
+    with ThreadPoolExecutor(max_workers=max(1, min(torch.get_num_threads(), len(pair_slots)))) as pool:
+        chosen = list(pool.map(choose, range(len(pair_slots))))
+    results = []
+    for i, (a, b) in enumerate(pair_slots):
+        src_pts, tgt_pts = inputs[slot_input[a]], inputs[slot_input[b]]
+        cands, names, best, scores = chosen[i]
         R = cands[best]
         resid = float((q_tgt[i] - q_src[i] @ torch.from_numpy(R).T).norm() / q_tgt[i].norm().clamp_min(1e-300))
         c_src, c_tgt = src_pts.mean(axis=0), tgt_pts.mean(axis=0)  # of every point: the translation's best estimate
