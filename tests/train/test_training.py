@@ -205,12 +205,14 @@ def test_ddp_two_cpu_processes_stay_in_sync(tmp_path):
     cfg_path = tiny_config(tmp_path, steps=(4, 4), checkpoint_every=100)
     script = tmp_path / "ddp.py"
     script.write_text(textwrap.dedent(f"""
-        import json, torch, torch.distributed as dist
+        import gc, json, torch, torch.distributed as dist
         from equivreg.train import load_config
         from equivreg.train.trainer import Trainer
         t = Trainer(load_config({str(cfg_path)!r}), progress=False)
         t.run()
         flat = torch.cat([p.detach().flatten() for p in t.model.parameters()])
+        del t  # the DDP reducer must go before the process group (else gloo may abort at exit)
+        gc.collect()
         out = [None] * dist.get_world_size()
         dist.all_gather_object(out, [float(flat.sum()), float(flat.abs().sum()), flat[:5].tolist()])
         if dist.get_rank() == 0:

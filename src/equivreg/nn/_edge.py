@@ -44,7 +44,7 @@ def _nearest_kdtree(points: torch.Tensor, m: int) -> tuple[torch.Tensor, torch.T
     b, n, _ = points.shape
     vals, idxs = [], []
     for cloud in points.detach().to(torch.float64).numpy():
-        d, i = cKDTree(cloud).query(cloud, k=m + 1, workers=-1)  # [N, m + 1] ascending
+        d, i = cKDTree(cloud).query(cloud, k=m + 1)  # [N, m + 1] ascending (one thread: callers parallelise)
         keep = i != np.arange(n)[:, None]
         keep[~(~keep).any(axis=1), m] = False  # self not among them (≥ m + 1 duplicates): drop the last
         vals.append(d[keep].reshape(n, m) ** 2)
