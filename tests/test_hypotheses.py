@@ -98,8 +98,41 @@ def test_align_is_checked():
         register(P, P, model="init:tiny", align="pca")
 
 
-def test_refine_keeps_the_best_refined_hypothesis():
+def test_refine_keeps_the_best_refined_hypothesis(monkeypatch):
+    """Every hypothesis is refined; the one that fits best after refinement is returned, and the
+    diagnostics' global estimate is that hypothesis before refinement."""
+    from equivreg import refine
+    from equivreg.hypotheses import alignment_score
+
+    runs = []
+
+    def recording_icp(source, target, transform):
+        out = real(source, target, transform)
+        runs.append((transform.copy(), out))
+        return out
+
+    real = refine.refine_icp
+    monkeypatch.setattr(refine, "refine_icp", recording_icp)
     src, tgt, R = _noisy_pair(14)
-    res = register(src, tgt + [0.5, -0.2, 0.1], model="init:tiny", refine="icp")
-    assert res.diagnostics["refine"] == "icp" and res.diagnostics["hypothesis"] in ("features", "axes")
+    tgt = tgt + [0.5, -0.2, 0.1]
+    res = register(src, tgt, model="init:tiny", refine="icp")
+    assert len(runs) == 5 and res.diagnostics["refine"] == "icp"
+    fits = [alignment_score(src, tgt, T[:3, :3], T[:3, 3]) for _, T in runs]
+    kept = int(np.argmin(fits))
+    assert np.allclose(res.rotation, runs[kept][1][:3, :3]) and res.diagnostics["fit"] == pytest.approx(fits[kept])
+    assert np.allclose(res.diagnostics["global_rotation"], runs[kept][0][:3, :3])
+    assert res.diagnostics["hypothesis"] == ("features" if kept == 0 else "axes")
     assert _err(res.rotation, R) < 0.5 and np.abs(res.translation - [0.5, -0.2, 0.1]).max() < 0.02
+    assert max(fits) > 2 * min(fits)  # the other sign choices converged elsewhere (noise floor: min)
+
+
+def test_select_scores_big_clouds_on_a_subset(monkeypatch):
+    from equivreg import hypotheses
+
+    sizes = []
+    real = hypotheses.cKDTree
+    monkeypatch.setattr(hypotheses, "cKDTree", lambda pts: sizes.append(len(pts)) or real(pts))
+    P = asymmetric_cloud(9000, seed=15)
+    R = _rotation(16)
+    best, scores = select(P, P @ R.T, [np.eye(3), R], max_points=1000)  # every 9th point
+    assert sizes == [1000, 1000] and best == 1 and scores[1] < 1e-9 < scores[0]

@@ -65,7 +65,8 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--align", choices=("verify", "features", "axes"), default="verify",
                    help="verify (default): the feature rotation and the principal-axes rotations, the one with the "
                    "smallest nearest-neighbour distance wins; features: the paper's closed form (Kabsch on the learned "
-                   "features); axes: principal axes with signs chosen by the features")
+                   "features); axes: principal axes with signs chosen by the features (features where two variances of a cloud "
+                   "are within 2%%)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -88,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="JSON keys: source, target, rotation (3x3, row-major, target ≈ R·source), translation, "
         "quaternion (w, x, y, z), confidence, residual, singular_values, seconds, hypothesis (features or axes: "
-        "which rotation --align kept), fit (its mean nearest-neighbour distance, input units; null if only one).\n"
+        "which rotation --align kept), fit (its mean nearest-neighbour distance, input units; null with --align features or axes).\n"
         "--pairs CSV: header 'source,target'; relative paths are taken from the CSV's folder; "
         "results print one per line in input order.",
     )
@@ -147,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
         "translation. Data: $EQUIVREG_DATA or ../shared/data.",
     )
     bench.add_argument("suite", help="a suite name, speed, or all")
-    bench.add_argument("--methods", help="comma-separated (default: all): equivreg, equivreg+icp, equivreg(features), icp, "
+    bench.add_argument("--methods", help="comma-separated (default: all): equivreg, equivreg+icp, equivreg(features), equivreg(axes), icp, "
                        "icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, pca. equivreg is register's default (feature and "
                        "principal-axes hypotheses, verified); equivreg(features) the paper's closed form alone, "
                        "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; "
@@ -252,7 +253,7 @@ def _cmd_register(args: argparse.Namespace) -> int:
     )
     per_pair = (time.perf_counter() - start) / len(files)
     for res in results:
-        if res.confidence < LOW_CONFIDENCE:
+        if res.confidence < LOW_CONFIDENCE and res.diagnostics.get("hypothesis") != "axes":
             _warn(
                 f"{res.source} -> {res.target}: low confidence {res.confidence:.3f}: the shape looks symmetric or "
                 "the features degenerate, so the rotation may be one of several that fit equally well"

@@ -71,8 +71,8 @@ def _trimmed_mean(d: np.ndarray, trim: float) -> float:
 def alignment_score(source: np.ndarray, target: np.ndarray, rotation: np.ndarray, translation: np.ndarray | None = None,
                     *, trim: float = 0.9, trees: tuple[cKDTree, cKDTree] | None = None) -> float:
     """How far the clouds lie apart after ``target ≈ source @ rotation.T + translation`` (default: the
-    translation that aligns the centroids): the mean nearest-neighbour distance, source to target
-    plus target to source, each over its closest ``trim`` fraction (so partial overlap and outliers
+    translation that aligns the centroids): the mean nearest-neighbour distance, the average of
+    source to target and target to source, each over its closest ``trim`` fraction (so partial overlap and outliers
     do not decide). ``trees``: KD-trees of ``source`` and ``target``, when already built.
 
     Symmetric because one direction alone lets a sparse or partial cloud hide inside a wrong pose of
@@ -83,20 +83,23 @@ def alignment_score(source: np.ndarray, target: np.ndarray, rotation: np.ndarray
     tree_s, tree_t = trees if trees is not None else (cKDTree(source), cKDTree(target))
     forward = tree_t.query(source @ rotation.T + translation)[0]
     backward = tree_s.query((target - translation) @ rotation)[0]
-    return _trimmed_mean(forward, trim) + _trimmed_mean(backward, trim)
+    return 0.5 * (_trimmed_mean(forward, trim) + _trimmed_mean(backward, trim))
 
 
 def select(source: np.ndarray, target: np.ndarray, candidates: Sequence[np.ndarray],
-           translations: Sequence[np.ndarray] | None = None) -> tuple[int, list[float]]:
+           translations: Sequence[np.ndarray] | None = None, *, max_points: int = 4096) -> tuple[int, list[float]]:
     """Index of the candidate rotation (with its ``translations``; default: centroids aligned) with the
-    lowest :func:`alignment_score`, and every score.
+    lowest :func:`alignment_score`, and every score. Clouds larger than ``max_points`` are scored on
+    every ``⌈N / max_points⌉``-th point (whole scans would cost seconds; fewer than ~1000 points
+    chose worse on ModelNet10).
 
     >>> rng = np.random.default_rng(0); src = rng.normal(size=(200, 3)) * [3, 2, 1]
     >>> R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
     >>> select(src, src @ R.T, [np.eye(3), R])[0]
     1
     """
+    source, target = (c[:: -(-len(c) // max_points)] for c in (source, target))
     trees = (cKDTree(source), cKDTree(target))
     ts = [None] * len(candidates) if translations is None else translations
-    scores = [alignment_score(source, target, R, t, trees=trees) for R, t in zip(candidates, ts)]
+    scores = [alignment_score(source, target, R, t, trees=trees) for R, t in zip(candidates, ts, strict=True)]
     return int(np.argmin(scores)), scores

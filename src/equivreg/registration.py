@@ -36,9 +36,10 @@ class RegistrationResult:
         translation: ``[3]``, the centroids' offset after rotation (the method itself is rotation-only;
             for fully overlapping clouds this completes SE(3)).
         singular_values: ``[3]`` singular values of the feature cross-covariance, descending.
-        confidence: ``(s₂ + s₃) / (2 s₁)`` in ``[0, 1]``: near 0 when the features are (close to) rank 1,
-            i.e. the shape is symmetric or the features degenerate, and the rotation is ill-determined.
-        residual: ``‖Q_t − Q_s Rᵀ‖ / ‖Q_t‖``, how well the two feature sets agree after alignment.
+        confidence: ``(s₂ + s₃) / (2 s₁)`` in ``[0, 1]`` of the features: near 0 when they are (close
+            to) rank 1, i.e. the shape is symmetric or the features degenerate, and the *feature*
+            rotation is ill-determined (a kept ``axes`` hypothesis does not depend on it).
+        residual: ``‖Q_t − Q_s Rᵀ‖ / ‖Q_t‖`` for the returned ``R``: how well the two feature sets agree.
         seconds: wall time per pair (for a batch: the batch's time divided by its pairs).
     """
 
@@ -176,14 +177,14 @@ def register_many(
             noise in ``Q`` (for trained models; rotated copies are exact only with ``votes=1``).
         align: how the rotation is found (:mod:`equivreg.hypotheses`). ``"features"``: the paper's
             closed form, Kabsch on the encoder's features ``Q``. ``"axes"``: the clouds' principal
-            axes, their signs chosen by ``Q`` (closed form; ``"features"`` where two variances are
-            within :data:`~equivreg.hypotheses.MIN_GAP`). ``"verify"`` (default): the ``"features"``
+            axes, their signs chosen by ``Q`` (closed form; ``"features"`` where two variances of
+            either cloud are within :data:`~equivreg.hypotheses.MIN_GAP`). ``"verify"`` (default): the ``"features"``
             rotation and the four sign choices of the principal axes, the one with the smallest
             trimmed nearest-neighbour distance wins — robust on shapes (where the axes are sharper than
             the features) and on partial scans (where the features are). All three are equivariant.
             ``diagnostics["hypothesis"]`` says which rotation was kept, ``diagnostics["fit"]`` its
-            :func:`~equivreg.hypotheses.alignment_score` (in the input's units; ``None`` when only one
-            hypothesis was formed).
+            :func:`~equivreg.hypotheses.alignment_score` (in the input's units, on the compared
+            subsamples; ``None`` when only one hypothesis was formed: ``"features"``, ``"axes"``).
         refine: ``"icp"`` refines each global estimate with point-to-plane ICP on every point (local:
             it sharpens a good estimate, it cannot rescue a wrong one); the result's ``diagnostics``
             keep the global estimate as ``global_rotation`` / ``global_translation``. With
@@ -289,7 +290,7 @@ def register_many(
         if align != "features":
             (vals_s, axes_s), (vals_t, axes_t) = frames[slot_input[a]], frames[slot_input[b]]
             if align == "axes":
-                if hypotheses.relative_gap(0.5 * (vals_s + vals_t)) >= hypotheses.MIN_GAP:
+                if min(hypotheses.relative_gap(vals_s), hypotheses.relative_gap(vals_t)) >= hypotheses.MIN_GAP:
                     cands, names = [hypotheses.feature_signed_axes(q_src[i].numpy(), q_tgt[i].numpy(), axes_s, axes_t)], ["axes"]
             else:
                 cands += list(hypotheses.axes_rotations(axes_s, axes_t))
@@ -304,14 +305,11 @@ def register_many(
     for i, (a, b) in enumerate(pair_slots):
         src_pts, tgt_pts = inputs[slot_input[a]], inputs[slot_input[b]]
         cands, names, best, scores = chosen[i]
-        R = cands[best]
-        resid = float((q_tgt[i] - q_src[i] @ torch.from_numpy(R).T).norm() / q_tgt[i].norm().clamp_min(1e-300))
         c_src, c_tgt = src_pts.mean(axis=0), tgt_pts.mean(axis=0)  # of every point: the translation's best estimate
         s = alignment.singular_values[i].numpy()
         confidence = float((s[1] + s[2]) / (2.0 * s[0])) if s[0] > 0 else 0.0
-        t = c_tgt - R @ c_src
         diagnostics = {"model": model.name, "points": [len(clouds[a][0]), len(clouds[b][0])], "votes": [len(clouds[a]), len(clouds[b])],
-                       "align": align, "hypothesis": names[best], "fit": scores[best]}
+                       "align": align}
         if refine:
             from .refine import refine_icp
 
@@ -322,9 +320,15 @@ def register_many(
                 refined.append(refine_icp(src_pts, tgt_pts, T))
             if len(refined) > 1:  # refined, a wrong flip of a nearly symmetric shape fits visibly worse
                 best, scores = hypotheses.select(samples[a], samples[b], [T[:3, :3] for T in refined], [T[:3, 3] for T in refined])
-            diagnostics |= {"global_rotation": R.tolist(), "global_translation": t.tolist(), "refine": "icp",
-                            "hypothesis": names[best], "fit": scores[best] if len(refined) > 1 else None}
+            # the global estimate is the kept hypothesis before its refinement
+            diagnostics |= {"global_rotation": cands[best].tolist(), "global_translation": (c_tgt - cands[best] @ c_src).tolist(),
+                            "refine": "icp"}
             R, t = refined[best][:3, :3].copy(), refined[best][:3, 3].copy()
+        else:
+            R = cands[best]
+            t = c_tgt - R @ c_src
+        diagnostics |= {"hypothesis": names[best], "fit": scores[best]}
+        resid = float((q_tgt[i] - q_src[i] @ torch.from_numpy(R).T).norm() / q_tgt[i].norm().clamp_min(1e-300))
         results.append(
             RegistrationResult(
                 rotation=R,

@@ -136,6 +136,6 @@ def test_method_variants():
     name, opts = benchmark._method_opts("equivreg(ball)", "init:tiny", 0)
     assert opts["align"] == "features" and opts["model"].encoder.edge.radius == benchmark.BALL_RADIUS
     assert "align" not in benchmark._method_opts("equivreg", "init:tiny", 0)[1]  # register's default
-    for bad in ("equivreg(pca)", "icp(features)", "equivreg(features"):
+    for bad in ("equivreg(pca)", "icp(features)", "equivreg(features", "equivreg()"):
         with pytest.raises(InputError, match="unknown method"):
             benchmark._method_opts(bad, "init:tiny", 0)

@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 import torch
 
@@ -135,8 +136,14 @@ def test_kdtree_search_matches_the_dense_one_with_duplicates():
     assert set(i_kd[0, 3].tolist()) >= {10, 11, 12, 13}
     many = p.clone()
     many[:, 20:40] = p[:, 50:51]  # 21 coincident points, more than m + 1: still m neighbours, self excluded
+    from scipy.spatial import cKDTree
+
+    raw = cKDTree(many[0].numpy()).query(many[0].numpy(), k=9)[1]
+    assert (raw != np.arange(100)[:, None]).all(axis=1).any()  # some rows lack self: the drop-the-last branch runs
     d, i = _nearest_kdtree(many, 8)
     assert i.shape == (2, 100, 8) and not bool((i == torch.arange(100).view(1, 100, 1)).any()) and float(d[:, 25].max()) == 0.0
+    assert torch.allclose(d, _nearest(many, 8)[0], atol=1e-12)
+    assert _nearest_kdtree(p[:, :1], 0)[1].shape == (2, 1, 0)  # one point: no neighbours
 
 
 def test_ball_indices_stay_in_the_ball_when_it_is_full():

@@ -178,7 +178,7 @@ def _evaluate(cases: list[Case], transforms: list[np.ndarray], rng: np.random.Ge
 #: ``equivreg(VARIANT)``: the neighbourhoods of the supplement's ablation (on the paper's closed
 #: form, the features being what it compares) or one of ``register``'s ``align`` modes.
 _VARIANTS = {
-    "knn": {"align": "features"},
+    "knn": {"align": "features"},  # = features: the ablation's label for the default neighbourhoods
     "ball": {"align": "features", "radius": BALL_RADIUS},
     "features": {"align": "features"},
     "axes": {"align": "axes"},
@@ -192,8 +192,8 @@ def _method_opts(method: str, weights: str | None, seed: int) -> tuple[str, dict
     ``equivreg@NAME`` (or ``equivreg+icp@NAME``) runs with other weights than ``weights``."""
     method, _, own_weights = method.partition("@")
     name, paren, variant = method.partition("(")
-    if paren and not variant.endswith(")"):
-        name = method  # unbalanced: not a method
+    if paren and (not variant.endswith(")") or variant == ")"):
+        name = method  # unbalanced or empty: not a method
     variant = variant.removesuffix(")")
     if name not in METHODS or (variant and (not name.startswith("equivreg") or variant not in _VARIANTS)):
         variants = ", ".join(f"equivreg({v})" for v in _VARIANTS)

@@ -136,7 +136,7 @@ METHODS: dict[str, Method] = {
     "fpfh-ransac+icp": Method("fpfh-ransac+icp", _per_pair(_then_icp(fpfh_ransac))),
     "pca": Method("pca", _per_pair(pca)),
 }
-DEFAULT_METHODS = ("equivreg", "equivreg+icp", "equivreg(features)", "icp", "icp-plane", "fpfh-ransac", "fgr", "fpfh-ransac+icp", "pca")
+DEFAULT_METHODS = ("equivreg", "equivreg+icp", "equivreg(features)", "equivreg(axes)", "icp", "icp-plane", "fpfh-ransac", "fgr", "fpfh-ransac+icp", "pca")
 
 
 def run_method(name: str, pairs: Sequence[Pair], opts: dict) -> tuple[list[np.ndarray], float]:

@@ -42,9 +42,11 @@ def _nearest_kdtree(points: torch.Tensor, m: int) -> tuple[torch.Tensor, torch.T
     from scipy.spatial import cKDTree
 
     b, n, _ = points.shape
+    if m < 1:  # a single point: no neighbours
+        return points.new_zeros(b, n, 0), torch.zeros(b, n, 0, dtype=torch.long)
     vals, idxs = [], []
     for cloud in points.detach().to(torch.float64).numpy():
-        d, i = cKDTree(cloud).query(cloud, k=m + 1)  # [N, m + 1] ascending (one thread: callers parallelise)
+        d, i = cKDTree(cloud).query(cloud, k=m + 1, workers=torch.get_num_threads())  # [N, m + 1] ascending
         keep = i != np.arange(n)[:, None]
         keep[~(~keep).any(axis=1), m] = False  # self not among them (≥ m + 1 duplicates): drop the last
         vals.append(d[keep].reshape(n, m) ** 2)
