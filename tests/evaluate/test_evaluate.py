@@ -64,6 +64,35 @@ def test_every_suite_runs_on_a_tiny_subset(suite, shared_data):
     assert "mean rotation error" in format_suite(res)
 
 
+def test_modelnet10_suite_runs_and_skips_empty_grids(shared_data, monkeypatch):
+    """``--dataset modelnet10``: thin voxel shapes are labelled (near-surface queries) and an empty
+    grid is skipped with a warning, not a crash."""
+    from equivreg.evaluate import benchmark
+    from equivreg.errors import InputError
+
+    real = benchmark._shape_dataset
+
+    def with_a_broken_shape(dataset):
+        shapes, label = real(dataset)
+
+        class Broken:
+            def __len__(self):
+                return len(shapes)
+
+            def __getitem__(self, i):
+                if i == len(shapes) - 1:  # (shape 0, bathtub_test_0000, is thin: it needs the near-surface queries)
+                    raise InputError("grid test[-1] is empty")
+                return shapes[i]
+
+        return Broken(), label
+
+    monkeypatch.setattr(benchmark, "_shape_dataset", with_a_broken_shape)
+    with pytest.warns(UserWarning, match="skipped 1 unusable"):
+        res = run_suite("modelnet-noise", methods=("pca",), angles=(180.0,), limit=3, dataset="modelnet10", progress=False)
+    assert "ModelNet10" in res["dataset"] and "1 unusable shape(s) skipped" in res["dataset"]
+    assert res["results"][0]["n"] == 2
+
+
 def test_pairs_are_identical_for_every_method_and_follow_the_protocol(shared_data):
     a, _ = make_cases("modelnet-noise", (30.0,), limit=3, seed=5)
     b, _ = make_cases("modelnet-noise", (30.0,), limit=3, seed=5)
