@@ -4,7 +4,15 @@ import torch
 
 from equivreg import InputError, register
 from equivreg.geometry import random_rotation, rotation_error_deg
-from equivreg.hypotheses import MIN_GAP, axes_rotations, feature_signed_axes, principal_frames, relative_gap, select
+from equivreg.hypotheses import (
+    MIN_GAP,
+    alignment_score,
+    axes_rotations,
+    feature_signed_axes,
+    principal_frames,
+    relative_gap,
+    select,
+)
 
 from .conftest import asymmetric_cloud
 
@@ -102,7 +110,6 @@ def test_refine_keeps_the_best_refined_hypothesis(monkeypatch):
     """Every hypothesis is refined; the one that fits best after refinement is returned, and the
     diagnostics' global estimate is that hypothesis before refinement."""
     from equivreg import refine
-    from equivreg.hypotheses import alignment_score
 
     runs = []
 
@@ -117,13 +124,24 @@ def test_refine_keeps_the_best_refined_hypothesis(monkeypatch):
     tgt = tgt + [0.5, -0.2, 0.1]
     res = register(src, tgt, model="init:tiny", refine="icp")
     assert len(runs) == 5 and res.diagnostics["refine"] == "icp"
-    fits = [alignment_score(src, tgt, T[:3, :3], T[:3, 3]) for _, T in runs]
+    normals = (refine.estimate_normals(src), refine.estimate_normals(tgt))  # refined poses: point-to-plane
+    fits = [alignment_score(src, tgt, T[:3, :3], T[:3, 3], normals=normals) for _, T in runs]
     kept = int(np.argmin(fits))
     assert np.allclose(res.rotation, runs[kept][1][:3, :3]) and res.diagnostics["fit"] == pytest.approx(fits[kept])
     assert np.allclose(res.diagnostics["global_rotation"], runs[kept][0][:3, :3])
     assert res.diagnostics["hypothesis"] == ("features" if kept == 0 else "axes")
     assert _err(res.rotation, R) < 0.5 and np.abs(res.translation - [0.5, -0.2, 0.1]).max() < 0.02
     assert max(fits) > 2 * min(fits)  # the other sign choices converged elsewhere (noise floor: min)
+
+
+def test_point_to_plane_score_ignores_sliding_along_the_surface():
+    """On a plane sampled twice, point distances keep a sampling floor; point-to-plane ones do not."""
+    rng = np.random.default_rng(17)
+    a, b = (np.c_[rng.uniform(-1, 1, size=(800, 2)), np.zeros(800)] for _ in range(2))
+    n = np.tile([0.0, 0.0, 1.0], (800, 1))
+    assert alignment_score(a, b, np.eye(3), np.zeros(3)) > 0.01
+    assert alignment_score(a, b, np.eye(3), np.zeros(3), normals=(n, n)) < 1e-12
+    assert alignment_score(a, b, np.eye(3), np.array([0, 0, 0.1]), normals=(n, n)) == pytest.approx(0.1)
 
 
 def test_select_scores_big_clouds_on_a_subset(monkeypatch):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["point_spacing", "icp", "refine_icp"]
+__all__ = ["point_spacing", "estimate_normals", "icp", "refine_icp"]
 
 
 def point_spacing(points: np.ndarray, sample: int = 2048, seed: int = 0) -> float:
@@ -24,6 +24,12 @@ def _cloud(points: np.ndarray, spacing: float, normals: bool):
     if normals:
         pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4.0 * spacing, max_nn=30))
     return pc
+
+
+def estimate_normals(points: np.ndarray) -> np.ndarray:
+    """Unit normals ``[N, 3]`` (Open3D, radius 4 d̄, up to 30 neighbours; unoriented) — the ones
+    point-to-plane ICP uses."""
+    return np.asarray(_cloud(points, point_spacing(points), True).normals)
 
 
 def icp(

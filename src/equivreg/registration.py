@@ -188,7 +188,8 @@ def register_many(
         refine: ``"icp"`` refines each global estimate with point-to-plane ICP on every point (local:
             it sharpens a good estimate, it cannot rescue a wrong one); the result's ``diagnostics``
             keep the global estimate as ``global_rotation`` / ``global_translation``. With
-            ``align="verify"`` every hypothesis is refined and the best fit after refinement is kept:
+            ``align="verify"`` every hypothesis is refined and the best fit after refinement is kept
+            (by point-to-plane distances, so ``fit`` is then one):
             once the right pose has converged, a wrong flip of a nearly symmetric shape fits visibly
             worse (five ICP runs instead of one).
     """
@@ -311,7 +312,7 @@ def register_many(
         diagnostics = {"model": model.name, "points": [len(clouds[a][0]), len(clouds[b][0])], "votes": [len(clouds[a]), len(clouds[b])],
                        "align": align}
         if refine:
-            from .refine import refine_icp
+            from .refine import estimate_normals, refine_icp
 
             refined = []
             for Rc in cands:
@@ -319,7 +320,8 @@ def register_many(
                 T[:3, :3], T[:3, 3] = Rc, c_tgt - Rc @ c_src
                 refined.append(refine_icp(src_pts, tgt_pts, T))
             if len(refined) > 1:  # refined, a wrong flip of a nearly symmetric shape fits visibly worse
-                best, scores = hypotheses.select(samples[a], samples[b], [T[:3, :3] for T in refined], [T[:3, 3] for T in refined])
+                best, scores = hypotheses.select(samples[a], samples[b], [T[:3, :3] for T in refined], [T[:3, 3] for T in refined],
+                                                 normals=(estimate_normals(samples[a]), estimate_normals(samples[b])))
             # the global estimate is the kept hypothesis before its refinement
             diagnostics |= {"global_rotation": cands[best].tolist(), "global_translation": (c_tgt - cands[best] @ c_src).tolist(),
                             "refine": "icp"}
