@@ -214,7 +214,8 @@ def _print_text(res) -> None:  # noqa: ANN001
     print(f"rotation angle: {res.angle_deg:.4f} deg   quaternion (w, x, y, z): [{q[0]:.9f}, {q[1]:.9f}, {q[2]:.9f}, {q[3]:.9f}]")
     print(f"confidence: {res.confidence:.3f}   feature residual: {res.residual:.2e}   time: {res.seconds:.3f} s")
     fit = res.diagnostics.get("fit")
-    fit_text = "" if fit is None else f"   fit (mean nearest-neighbour distance): {fit:.4g}"
+    kind = "point-to-plane" if res.diagnostics.get("refine") else "nearest-neighbour"
+    fit_text = "" if fit is None else f"   fit (mean {kind} distance): {fit:.4g}"
     print(f"hypothesis kept: {res.diagnostics.get('hypothesis')} ({res.diagnostics.get('align')}){fit_text}")
 
 
