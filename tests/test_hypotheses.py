@@ -115,7 +115,7 @@ def test_refine_keeps_the_best_refined_hypothesis(monkeypatch):
 
     def recording_icp(source, target, transform):
         out = real(source, target, transform)
-        runs.append((transform.copy(), out))
+        runs.extend(zip(np.reshape(transform, (-1, 4, 4)).copy(), np.reshape(out, (-1, 4, 4))))
         return out
 
     real = refine.refine_icp

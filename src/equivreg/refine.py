@@ -43,6 +43,8 @@ def icp(
 ) -> np.ndarray:
     """ICP (Open3D) from ``init`` (4x4, default identity): the refined 4x4 transform, target ≈ T·source.
 
+    ``init`` may be a stack ``[K, 4, 4]`` of starts: the clouds, the target's normals and the
+    threshold are prepared once and each start is refined (the result is ``[K, 4, 4]``).
     ``threshold`` (the correspondence distance) defaults to 3 d̄ of the target (:func:`point_spacing`).
     """
     import open3d as o3d
@@ -51,14 +53,15 @@ def icp(
     d = point_spacing(target)
     thr = 3.0 * d if threshold is None else threshold
     est = reg.TransformationEstimationPointToPlane() if method == "point-to-plane" else reg.TransformationEstimationPointToPoint()
-    result = reg.registration_icp(
-        _cloud(source, d, False), _cloud(target, d, method == "point-to-plane"), thr,
-        np.eye(4) if init is None else np.asarray(init, dtype=np.float64), est,
-        reg.ICPConvergenceCriteria(max_iteration=max_iterations),
-    )
-    return np.asarray(result.transformation)
+    src, tgt = _cloud(source, d, False), _cloud(target, d, method == "point-to-plane")
+    starts = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
+    out = [
+        np.asarray(reg.registration_icp(src, tgt, thr, T0, est, reg.ICPConvergenceCriteria(max_iteration=max_iterations)).transformation)
+        for T0 in starts.reshape(-1, 4, 4)
+    ]
+    return np.stack(out).reshape(starts.shape)
 
 
 def refine_icp(source: np.ndarray, target: np.ndarray, transform: np.ndarray) -> np.ndarray:
-    """Point-to-plane ICP started from a global estimate ``transform`` (4x4)."""
+    """Point-to-plane ICP started from a global estimate ``transform`` (4x4, or a stack ``[K, 4, 4]``)."""
     return icp(source, target, transform, method="point-to-plane")

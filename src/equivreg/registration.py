@@ -314,11 +314,10 @@ def register_many(
         if refine:
             from .refine import estimate_normals, refine_icp
 
-            refined = []
-            for Rc in cands:
-                T = np.eye(4)
-                T[:3, :3], T[:3, 3] = Rc, c_tgt - Rc @ c_src
-                refined.append(refine_icp(src_pts, tgt_pts, T))
+            starts = np.tile(np.eye(4), (len(cands), 1, 1))  # [K, 4, 4]: every hypothesis, centroids aligned
+            starts[:, :3, :3] = cands
+            starts[:, :3, 3] = c_tgt - starts[:, :3, :3] @ c_src
+            refined = refine_icp(src_pts, tgt_pts, starts)  # one preparation of the clouds for all of them
             if len(refined) > 1:  # refined, a wrong flip of a nearly symmetric shape fits visibly worse
                 best, scores = hypotheses.select(samples[a], samples[b], [T[:3, :3] for T in refined], [T[:3, 3] for T in refined],
                                                  normals=(estimate_normals(samples[a]), estimate_normals(samples[b])))

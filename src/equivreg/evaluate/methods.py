@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..hypotheses import principal_frames
 from ..refine import icp, point_spacing, refine_icp
 
 __all__ = ["Method", "METHODS", "DEFAULT_METHODS", "run_method"]
@@ -94,8 +95,7 @@ def fgr(source: np.ndarray, target: np.ndarray) -> np.ndarray:
 def _principal_frame(points: np.ndarray) -> np.ndarray:
     """Columns: principal axes, each signed so that the third moment along it is positive."""
     c = points - points.mean(axis=0)
-    _, vecs = np.linalg.eigh(c.T @ c)
-    axes = vecs[:, ::-1].copy()  # descending variance
+    axes = principal_frames(points)[1]  # descending variance
     for i in range(2):
         if ((c @ axes[:, i]) ** 3).sum() < 0:
             axes[:, i] *= -1
