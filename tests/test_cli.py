@@ -16,7 +16,7 @@ from equivreg.io import read_points
 from .conftest import asymmetric_cloud
 from .test_io import POINT_FORMATS, write_points
 
-JSON_KEYS = {"source", "target", "rotation", "translation", "quaternion", "confidence", "seconds", "hypothesis", "fit"}
+JSON_KEYS = {"source", "target", "rotation", "translation", "quaternion", "confidence", "seconds", "hypothesis", "fit", "runner_up", "ambiguous"}
 
 
 def run(capsys, *argv):
@@ -197,3 +197,19 @@ def test_console_script_separates_stdout_and_stderr(tmp_path):
     assert "untrained" in proc.stderr and "warning" in proc.stderr  # the untrained-model notice goes to stderr
     proc = subprocess.run([str(exe), "register", str(tmp_path / "nope.ply"), str(tmp_path / "t.npy")], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "no such file" in proc.stderr
+
+
+def test_register_warns_when_a_symmetric_shape_makes_the_pose_ambiguous(tmp_path, capsys):
+    rng = np.random.default_rng(30)
+    d = rng.normal(size=(2000, 3))
+    ellipsoid = d / np.linalg.norm(d, axis=1, keepdims=True) * [3.0, 2.0, 1.0]  # 180° turns about its axes fit as well
+    np.save(tmp_path / "e1.npy", ellipsoid[:1000])
+    np.save(tmp_path / "e2.npy", rotated(ellipsoid[1000:], seed=31)[0])
+    P = asymmetric_cloud(600, seed=32)
+    np.save(tmp_path / "a1.npy", P)
+    np.save(tmp_path / "a2.npy", rotated(P, seed=33)[0])
+    code, out, err = run(capsys, "register", str(tmp_path / "e1.npy"), str(tmp_path / "e2.npy"), "--weights", "init:tiny")
+    assert code == 0 and "ambiguous" in err and "runner-up pose: 18" in out  # ~180° away
+    code, out, err = run(capsys, "register", str(tmp_path / "a1.npy"), str(tmp_path / "a2.npy"), "--json", "--weights", "init:tiny")
+    rec = json.loads(out)
+    assert code == 0 and "ambiguous" not in err and rec["ambiguous"] is False and rec["runner_up"]["fit_ratio"] < 0.5

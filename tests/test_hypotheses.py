@@ -9,10 +9,13 @@ from equivreg.hypotheses import (
     alignment_score,
     axes_rotations,
     feature_signed_axes,
+    polish,
     principal_frames,
     relative_gap,
     select,
+    verify,
 )
+from equivreg.refine import estimate_normals
 
 from .conftest import asymmetric_cloud
 
@@ -74,18 +77,64 @@ def _noisy_pair(seed: int):
 
 
 def test_verify_and_axes_beat_untrained_features_under_noise():
-    """Noisy copies: the untrained encoder's features drift, the principal axes barely move."""
+    """Noisy copies, closed forms (no refinement): the untrained encoder's features drift, the
+    principal axes barely move."""
     src, tgt, R = _noisy_pair(10)
-    feats = register(src, tgt, model="init:tiny", align="features")
-    axes = register(src, tgt, model="init:tiny", align="axes")
-    verified = register(src, tgt, model="init:tiny")
+    feats = register(src, tgt, model="init:tiny", align="features", refine="none")
+    axes = register(src, tgt, model="init:tiny", align="axes", refine="none")
+    verified = register(src, tgt, model="init:tiny", refine=None)
     assert feats.diagnostics["hypothesis"] == "features" and axes.diagnostics["hypothesis"] == "axes"
     assert verified.diagnostics["align"] == "verify" and verified.diagnostics["hypothesis"] == "axes"
+    assert verified.diagnostics["refine"] == "none" and "global_rotation" not in verified.diagnostics
     assert _err(axes.rotation, R) < 1.0 and _err(verified.rotation, R) < 1.0
     assert _err(feats.rotation, R) > 2.0 * _err(verified.rotation, R)
     sigma = 0.02 * np.sqrt((src**2).sum(axis=1).mean())
-    assert 0.0 < verified.diagnostics["fit"] < 20 * sigma and feats.diagnostics["fit"] is None  # input units
+    assert 0.0 < verified.diagnostics["fit"] < 20 * sigma and feats.diagnostics["fit"] > verified.diagnostics["fit"]  # input units
     assert verified.to_dict()["hypothesis"] == "axes"
+
+
+def test_fast_refinement_polishes_every_hypothesis_before_the_choice():
+    """The default: each hypothesis converges locally first, so the untrained encoder's drifted
+    feature rotation lands on the truth; the other poses (flips) stay distinct and fit far worse."""
+    src, tgt, R = _noisy_pair(10)
+    tgt = tgt + [0.5, -0.2, 0.1]
+    closed = register(src, tgt, model="init:tiny", align="features", refine="none")
+    polished = register(src, tgt, model="init:tiny", align="features")
+    assert polished.diagnostics["refine"] == "fast" and polished.diagnostics["runner_up"] is None  # one pose only
+    assert _err(closed.rotation, R) > 1.0 and _err(polished.rotation, R) < 0.2
+    assert np.allclose(polished.diagnostics["global_rotation"], closed.rotation)  # the hypothesis before polishing
+    fast = register(src, tgt, model="init:tiny")
+    assert _err(fast.rotation, R) < 0.2 and np.abs(fast.translation - [0.5, -0.2, 0.1]).max() < 0.02
+    runner = fast.diagnostics["runner_up"]  # an asymmetric shape: the other poses fit far worse
+    assert runner["angle_deg"] > 90.0 and runner["fit_ratio"] < 0.5
+    assert fast.to_dict()["runner_up"] == runner
+
+
+def test_polish_is_equivariant():
+    """Rotating and shifting both clouds conjugates the polished poses (float64, to ~1e-9)."""
+    src, tgt, _ = _noisy_pair(20)
+    starts = axes_rotations(principal_frames(src)[1], principal_frames(tgt)[1])
+    G, g, h = _rotation(21), np.array([1.0, -2.0, 0.5]), np.array([-0.3, 0.2, 2.0])
+    R, t = polish(src, tgt, starts, target_normals=estimate_normals(tgt))
+    # source' = src G^T + g, target' = tgt G^T + h: the pose becomes G R G^T, t' = G t + h - G R G^T g
+    R2, t2 = polish(src @ G.T + g, tgt @ G.T + h, G @ starts @ G.T, target_normals=estimate_normals(tgt) @ G.T)
+    assert np.allclose(R2, G @ R @ G.T, atol=1e-9)
+    assert np.allclose(t2, t @ G.T + h - np.einsum("kij,j->ki", R2, g), atol=1e-9)
+
+
+def test_verify_flags_a_symmetric_shape_as_ambiguous():
+    """An ellipsoid resampled twice: its 180° turns fit as well as the truth (runner-up ratio ≈ 1)."""
+    rng = np.random.default_rng(22)
+    R = _rotation(23)
+
+    def ellipsoid(n):
+        d = rng.normal(size=(n, 3))
+        return d / np.linalg.norm(d, axis=1, keepdims=True) * [3.0, 2.0, 1.0]
+
+    src, tgt = ellipsoid(1000), ellipsoid(1000) @ R.T
+    v = verify(src, tgt, axes_rotations(principal_frames(src)[1], principal_frames(tgt)[1]))
+    assert v.runner_up is not None and v.runner_up[0] > 0.9 and v.runner_up[1] > 170.0
+    assert min(_err(Rk, R) for Rk in v.rotations) < 1.0 and sorted(_err(Rk, R) for Rk in v.rotations)[1] > 170.0
 
 
 def test_axes_fall_back_to_features_when_variances_tie():
@@ -106,32 +155,32 @@ def test_align_is_checked():
         register(P, P, model="init:tiny", align="pca")
 
 
-def test_refine_keeps_the_best_refined_hypothesis(monkeypatch):
-    """Every hypothesis is refined; the one that fits best after refinement is returned, and the
-    diagnostics' global estimate is that hypothesis before refinement."""
+def test_refine_icp_starts_from_the_verified_pose(monkeypatch):
+    """``refine="icp"``: one ICP on every point, from the pose the fast verification kept."""
     from equivreg import refine
 
     runs = []
 
     def recording_icp(source, target, transform):
-        out = real(source, target, transform)
-        runs.extend(zip(np.reshape(transform, (-1, 4, 4)).copy(), np.reshape(out, (-1, 4, 4))))
-        return out
+        runs.append(np.asarray(transform).copy())
+        return real(source, target, transform)
 
     real = refine.refine_icp
     monkeypatch.setattr(refine, "refine_icp", recording_icp)
     src, tgt, R = _noisy_pair(14)
     tgt = tgt + [0.5, -0.2, 0.1]
+    fast = register(src, tgt, model="init:tiny")
     res = register(src, tgt, model="init:tiny", refine="icp")
-    assert len(runs) == 5 and res.diagnostics["refine"] == "icp"
-    normals = (refine.estimate_normals(src), refine.estimate_normals(tgt))  # refined poses: point-to-plane
-    fits = [alignment_score(src, tgt, T[:3, :3], T[:3, 3], normals=normals) for _, T in runs]
-    kept = int(np.argmin(fits))
-    assert np.allclose(res.rotation, runs[kept][1][:3, :3]) and res.diagnostics["fit"] == pytest.approx(fits[kept])
-    assert np.allclose(res.diagnostics["global_rotation"], runs[kept][0][:3, :3])
-    assert res.diagnostics["hypothesis"] == ("features" if kept == 0 else "axes")
+    assert len(runs) == 1 and runs[0].shape == (4, 4) and res.diagnostics["refine"] == "icp"
+    assert np.allclose(runs[0][:3, :3], fast.rotation) and np.allclose(runs[0][:3, 3], fast.translation)
+    assert res.diagnostics["global_rotation"] == fast.diagnostics["global_rotation"]
     assert _err(res.rotation, R) < 0.5 and np.abs(res.translation - [0.5, -0.2, 0.1]).max() < 0.02
-    assert max(fits) > 2 * min(fits)  # the other sign choices converged elsewhere (noise floor: min)
+
+
+def test_refine_is_checked():
+    P = asymmetric_cloud(300, seed=13)
+    with pytest.raises(InputError, match="refine"):
+        register(P, P, model="init:tiny", refine="gicp")
 
 
 def test_point_to_plane_score_ignores_sliding_along_the_surface():

@@ -89,7 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="JSON keys: source, target, rotation (3x3, row-major, target ≈ R·source), translation, "
         "quaternion (w, x, y, z), confidence, residual, singular_values, seconds, hypothesis (features or axes: "
-        "which rotation --align kept), fit (its mean nearest-neighbour distance, input units; null with --align features or axes).\n"
+        "which rotation --align kept), fit (its trimmed mean point-to-plane distance, input units; nearest-neighbour "
+        "distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least 10 deg "
+        "away, or null: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (ratio >= 0.9: "
+        "then a warning goes to stderr).\n"
         "--pairs CSV: header 'source,target'; relative paths are taken from the CSV's folder; "
         "results print one per line in input order.",
     )
@@ -98,7 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     reg.add_argument("--pairs", metavar="PAIRS.csv", help="register every row of a CSV with columns source,target (batched)")
     reg.add_argument("--output", metavar="ALIGNED.ply", help="write the source, moved onto the target, as a PLY file")
     reg.add_argument("--json", action="store_true", help="print JSON (one object per pair and line) instead of text")
-    reg.add_argument("--refine", choices=("icp",), help="refine the global estimate with point-to-plane ICP (local, on all points)")
+    reg.add_argument("--refine", choices=("fast", "icp", "none"), default="fast",
+                     help="fast (default): a few point-to-plane ICP steps for every hypothesis on the encoded "
+                     "subsamples before they are compared; icp: then Open3D ICP on every point from the kept pose "
+                     "(sharper, slower); none: the closed-form hypotheses as they are")
     _add_model_options(reg)
 
     prep = sub.add_parser(
@@ -148,9 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
         "translation. Data: $EQUIVREG_DATA or ../shared/data.",
     )
     bench.add_argument("suite", help="a suite name, speed, or all")
-    bench.add_argument("--methods", help="comma-separated (default: all): equivreg, equivreg+icp, equivreg(features), equivreg(axes), icp, "
-                       "icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, pca. equivreg is register's default (feature and "
-                       "principal-axes hypotheses, verified); equivreg(features) the paper's closed form alone, "
+    bench.add_argument("--methods", help="comma-separated (default: all): equivreg, equivreg+icp, equivreg(verify), equivreg(features), "
+                       "equivreg(axes), icp, icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, pca. equivreg is register's default "
+                       "(feature and principal-axes hypotheses, polished and verified), equivreg+icp then ICP on every point; "
+                       "unrefined closed forms: equivreg(verify) the same hypotheses, equivreg(features) the paper's method alone, "
                        "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; "
                        "equivreg@WEIGHTS runs with other weights (e.g. equivreg@tiny-7scenes)")
     bench.add_argument("--angles", default="0,30,60,90,120,150,180", help="max initial angles (default 0,30,...,180)")
@@ -213,10 +220,12 @@ def _print_text(res) -> None:  # noqa: ANN001
     q = res.quaternion
     print(f"rotation angle: {res.angle_deg:.4f} deg   quaternion (w, x, y, z): [{q[0]:.9f}, {q[1]:.9f}, {q[2]:.9f}, {q[3]:.9f}]")
     print(f"confidence: {res.confidence:.3f}   feature residual: {res.residual:.2e}   time: {res.seconds:.3f} s")
-    fit = res.diagnostics.get("fit")
-    kind = "point-to-plane" if res.diagnostics.get("refine") else "nearest-neighbour"
-    fit_text = "" if fit is None else f"   fit (mean {kind} distance): {fit:.4g}"
-    print(f"hypothesis kept: {res.diagnostics.get('hypothesis')} ({res.diagnostics.get('align')}){fit_text}")
+    kind = "nearest-neighbour" if res.diagnostics.get("refine") == "none" else "point-to-plane"
+    print(f"hypothesis kept: {res.diagnostics['hypothesis']} ({res.diagnostics['align']}, refine {res.diagnostics['refine']})"
+          f"   fit (mean {kind} distance): {res.diagnostics['fit']:.4g}")
+    runner = res.diagnostics.get("runner_up")
+    if runner is not None:
+        print(f"runner-up pose: {runner['angle_deg']:.1f} deg away, fit ratio {runner['fit_ratio']:.3f} (1 = fits as well)")
 
 
 def _cmd_register(args: argparse.Namespace) -> int:
@@ -254,10 +263,17 @@ def _cmd_register(args: argparse.Namespace) -> int:
     )
     per_pair = (time.perf_counter() - start) / len(files)
     for res in results:
-        if res.confidence < LOW_CONFIDENCE and res.diagnostics.get("hypothesis") != "axes":
+        runner = res.diagnostics.get("runner_up")
+        if res.ambiguous:
             _warn(
-                f"{res.source} -> {res.target}: low confidence {res.confidence:.3f}: the shape looks symmetric or "
-                "the features degenerate, so the rotation may be one of several that fit equally well"
+                f"{res.source} -> {res.target}: ambiguous: a pose {runner['angle_deg']:.0f} deg away fits nearly as well "
+                f"(fit ratio {runner['fit_ratio']:.2f}); the shape looks symmetric, so the rotation may be one of several "
+                "that fit equally well"
+            )
+        elif res.confidence < LOW_CONFIDENCE and res.diagnostics.get("hypothesis") == "features":
+            _warn(
+                f"{res.source} -> {res.target}: low confidence {res.confidence:.3f}: the features are nearly rank 1 "
+                "(a symmetric shape or degenerate features), so the rotation may be one of several that fit equally well"
             )
         record = res.to_dict() | {"seconds": per_pair}
         if args.json:

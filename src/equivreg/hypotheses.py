@@ -9,7 +9,11 @@ the signs of its axes (four proper rotations) and only where the variances diffe
 * :func:`axes_rotations` — the four rotations that map the source's axes onto the target's;
 * :func:`feature_signed_axes` — the one of them that best agrees with the features (closed form);
 * :func:`alignment_score` / :func:`select` — the trimmed mean nearest-neighbour distance after
-  each hypothesis, and the best one (invariant scores, so the choice stays equivariant).
+  each hypothesis, and the best one (invariant scores, so the choice stays equivariant);
+* :func:`polish` — a few point-to-plane ICP steps for every hypothesis at once, so that a nearly
+  right hypothesis (the axes of a shape whose variances are close are off by 10–25°) is scored at
+  its converged fit, not beside a flip that happens to fit better unrefined;
+* :func:`verify` — the whole check: (polish,) score, keep the best, say how unique it is.
 
 Every function works in float64 numpy; points are rows, ``target ≈ source @ R.T``.
 """
@@ -17,16 +21,31 @@ Every function works in float64 numpy; points are rows, ``target ≈ source @ R.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
-__all__ = ["principal_frames", "relative_gap", "axes_rotations", "feature_signed_axes", "alignment_score", "select", "MIN_GAP"]
+__all__ = ["principal_frames", "relative_gap", "axes_rotations", "feature_signed_axes", "alignment_score", "select",
+           "polish", "verify", "Verified", "MIN_GAP", "POLISH_STEPS", "DISTINCT_DEG", "AMBIGUOUS_RATIO"]
 
 #: Smallest relative gap between successive variances for which principal axes are trusted: below it
 #: the sampling noise of 1024 points (≈ 1/√N of the variance) turns the axes within the plane of the
 #: nearly equal pair (tuned on ModelNet10 test shapes, not on the reported ModelNet40 subset).
 MIN_GAP = 0.02
+
+#: Point-to-plane steps of :func:`polish` in :func:`verify` (on ModelNet10 resampled pairs at 180°,
+#: 120 test shapes: mean error 31.6° unpolished, 14.6° after 3 steps, 9.0° after 5, 10.3° after 10).
+POLISH_STEPS = 5
+
+#: Poses this far apart (degrees) count as different answers for :attr:`Verified.runner_up`.
+DISTINCT_DEG = 10.0
+
+#: A runner-up fit ratio from which the kept pose counts as ambiguous (another pose fits nearly as
+#: well). On ModelNet10 resampled pairs at 180° (120 test shapes) it flagged 9 of the 11 poses off by
+#: more than 10° and 7 of the 108 right ones; the mean error of the unflagged pairs was 2.4°.
+AMBIGUOUS_RATIO = 0.9
 
 # Sign flips of the axes that keep det = +1: the four proper candidates.
 _SIGNS = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=np.float64)
@@ -117,3 +136,102 @@ def select(source: np.ndarray, target: np.ndarray, candidates: Sequence[np.ndarr
     ts = [None] * len(candidates) if translations is None else translations
     scores = [alignment_score(source, target, R, t, trees=trees, normals=normals) for R, t in zip(candidates, ts, strict=True)]
     return int(np.argmin(scores)), scores
+
+
+def _strided(points: np.ndarray, max_points: int) -> np.ndarray:
+    return points[:: -(-len(points) // max_points)]
+
+
+def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray | None = None, *,
+           target_normals: np.ndarray, steps: int = POLISH_STEPS, trim: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
+    """``steps`` Gauss-Newton steps of trimmed point-to-plane ICP for ``K`` poses at once.
+
+    ``rotations`` ``[K, 3, 3]``, ``translations`` ``[K, 3]`` (default: centroids aligned); each step
+    matches every moved source point to its nearest target point, keeps the closest ``trim``
+    fraction and solves the linearised point-to-plane least squares (about the target's centroid,
+    so the result is equivariant to rotating and shifting either cloud). Returns the refined
+    ``[K, 3, 3]`` rotations and ``[K, 3]`` translations, ``target ≈ source @ R.T + t``.
+
+    >>> from equivreg.refine import estimate_normals
+    >>> d = np.random.default_rng(0).normal(size=(2000, 3)); P = d / np.linalg.norm(d, axis=1, keepdims=True) * [3, 2, 1]
+    >>> R0 = Rotation.from_rotvec([[0.2, 0.0, 0.0], [0.0, 0.0, 3.0]]).as_matrix()  # 11° and 172° off the truth (I)
+    >>> R, t = polish(P, P + 1.0, R0, target_normals=estimate_normals(P))
+    >>> np.degrees(np.linalg.norm(Rotation.from_matrix(R).as_rotvec(), axis=1)).round(1).tolist()
+    [0.0, 180.0]
+    >>> bool(np.allclose(t[0], 1.0))  # the first start converged exactly; the second (local steps) to the symmetric pose
+    True
+    """
+    rotations = np.asarray(rotations, dtype=np.float64)  # [K, 3, 3]
+    centre = target.mean(axis=0)
+    tgt = target - centre  # [M, 3], centred: the linearisation's origin
+    if translations is None:
+        shift = -np.einsum("kij,j->ki", rotations, source.mean(axis=0))  # [K, 3]
+    else:
+        shift = np.asarray(translations, dtype=np.float64) - centre
+    tree = cKDTree(tgt)
+    k, n = len(rotations), len(source)
+    keep = max(1, int(trim * n))
+    for _ in range(steps):
+        moved = np.einsum("kij,nj->kni", rotations, source) + shift[:, None]  # [K, N, 3]
+        dist, idx = tree.query(moved.reshape(-1, 3))
+        dist, idx = dist.reshape(k, n), idx.reshape(k, n)
+        near = dist <= np.partition(dist, keep - 1, axis=1)[:, keep - 1 : keep]  # [K, N] the trimmed matches
+        normal = target_normals[idx]  # [K, N, 3]
+        residual = ((tgt[idx] - moved) * normal).sum(axis=2) * near  # [K, N]
+        jac = np.concatenate([np.cross(moved, normal), normal], axis=2) * near[..., None]  # [K, N, 6]: (ω, δ)
+        hess = np.einsum("kni,knj->kij", jac, jac)  # [K, 6, 6]
+        damp = 1e-9 * np.trace(hess, axis1=1, axis2=2)[:, None, None] * np.eye(6) + 1e-300 * np.eye(6)
+        step = np.linalg.solve(hess + damp, np.einsum("kni,kn->ki", jac, residual)[..., None])[..., 0]  # [K, 6]
+        turn = Rotation.from_rotvec(step[:, :3]).as_matrix()  # [K, 3, 3]
+        rotations = turn @ rotations
+        shift = np.einsum("kij,kj->ki", turn, shift) + step[:, 3:]
+    return rotations, shift + centre
+
+
+@dataclass(frozen=True)
+class Verified:
+    """The outcome of :func:`verify`: every (possibly polished) pose, the kept one and how unique it is."""
+
+    rotations: np.ndarray  # [K, 3, 3]
+    translations: np.ndarray  # [K, 3]
+    scores: list[float]  # per pose: alignment_score (point-to-plane when polished)
+    best: int
+    #: ``(fit ratio, angle)`` of the best-fitting pose at least :data:`DISTINCT_DEG` from the kept
+    #: one: ratio = kept fit / its fit, in ``(0, 1]``; near 1 means another pose fits as well (a
+    #: symmetric shape: the rotation is ambiguous). ``None`` when every pose agrees with the kept one.
+    runner_up: tuple[float, float] | None
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(a.T @ b) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def verify(source: np.ndarray, target: np.ndarray, rotations: Sequence[np.ndarray], *, steps: int = POLISH_STEPS,
+           max_points: int = 4096) -> Verified:
+    """Check the hypotheses ``rotations`` (centroids aligned) on two clouds and keep the best.
+
+    With ``steps > 0`` every hypothesis is first refined by :func:`polish` and scored by
+    point-to-plane distances (normals: :func:`equivreg.refine.estimate_normals`); with ``steps=0``
+    the hypotheses are scored as they are, by point distances. Clouds larger than ``max_points`` are
+    used at every ``⌈N / max_points⌉``-th point (see :func:`select`).
+
+    >>> rng = np.random.default_rng(0); src = rng.normal(size=(300, 3)) * [3, 2, 1]
+    >>> R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    >>> v = verify(src, src @ R.T + 1.0, [np.eye(3), R])
+    >>> v.best, bool(np.allclose(v.rotations[v.best], R)), bool(np.allclose(v.translations[v.best], 1.0))
+    (1, True, True)
+    """
+    rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
+    src, tgt = _strided(source, max_points), _strided(target, max_points)
+    if steps > 0:
+        from .refine import estimate_normals
+
+        normals = (estimate_normals(src), estimate_normals(tgt))
+        rotations, translations = polish(src, tgt, rotations, target_normals=normals[1], steps=steps)
+    else:
+        normals = None
+        translations = target.mean(axis=0) - np.einsum("kij,j->ki", rotations, source.mean(axis=0))
+    best, scores = select(src, tgt, list(rotations), list(translations), max_points=max_points, normals=normals)
+    others = [(scores[best] / max(s, 1e-300), _angle_deg(rotations[best], R)) for s, R in zip(scores, rotations)]
+    others = [o for o in others if o[1] >= DISTINCT_DEG]
+    return Verified(rotations, translations, scores, best, max(others) if others else None)

@@ -61,6 +61,14 @@ class RegistrationResult:
         return T
 
     @property
+    def ambiguous(self) -> bool:
+        """Another pose at least :data:`~equivreg.hypotheses.DISTINCT_DEG` away fits nearly as well
+        (``runner_up`` fit ratio ≥ :data:`~equivreg.hypotheses.AMBIGUOUS_RATIO`): the shape looks
+        symmetric, and the rotation may be any of its symmetric poses."""
+        runner = self.diagnostics.get("runner_up")
+        return runner is not None and runner["fit_ratio"] >= hypotheses.AMBIGUOUS_RATIO
+
+    @property
     def quaternion(self) -> np.ndarray:
         """``(w, x, y, z)`` unit quaternion of :attr:`rotation`, ``w >= 0``."""
         return matrix_to_quaternion(torch.from_numpy(self.rotation)).numpy()
@@ -88,6 +96,8 @@ class RegistrationResult:
             "seconds": self.seconds,
             "hypothesis": self.diagnostics.get("hypothesis"),
             "fit": self.diagnostics.get("fit"),
+            "runner_up": self.diagnostics.get("runner_up"),
+            "ambiguous": self.ambiguous,
         }
 
 
@@ -145,7 +155,7 @@ def register_many(
     device: str | torch.device = "cpu",
     names: Sequence[tuple[str, str]] | None = None,
     progress: bool = False,
-    refine: Literal["icp"] | None = None,
+    refine: Literal["fast", "icp", "none"] | None = "fast",
     votes: int = 1,
     match_points: bool = True,
     align: Literal["verify", "features", "axes"] = "verify",
@@ -175,23 +185,28 @@ def register_many(
         votes: encode clouds larger than ``points`` this many times — the ``sampling`` subset plus
             ``votes − 1`` random ones — and average their features: still equivariant, less sampling
             noise in ``Q`` (for trained models; rotated copies are exact only with ``votes=1``).
-        align: how the rotation is found (:mod:`equivreg.hypotheses`). ``"features"``: the paper's
-            closed form, Kabsch on the encoder's features ``Q``. ``"axes"``: the clouds' principal
-            axes, their signs chosen by ``Q`` (closed form; ``"features"`` where two variances of
-            either cloud are within :data:`~equivreg.hypotheses.MIN_GAP`). ``"verify"`` (default): the ``"features"``
-            rotation and the four sign choices of the principal axes, the one with the smallest
-            trimmed nearest-neighbour distance wins — robust on shapes (where the axes are sharper than
-            the features) and on partial scans (where the features are). All three are equivariant.
-            ``diagnostics["hypothesis"]`` says which rotation was kept, ``diagnostics["fit"]`` its
-            :func:`~equivreg.hypotheses.alignment_score` (in the input's units, on the compared
-            subsamples; ``None`` when only one hypothesis was formed: ``"features"``, ``"axes"``).
-        refine: ``"icp"`` refines each global estimate with point-to-plane ICP on every point (local:
-            it sharpens a good estimate, it cannot rescue a wrong one); the result's ``diagnostics``
-            keep the global estimate as ``global_rotation`` / ``global_translation``. With
-            ``align="verify"`` every hypothesis is refined and the best fit after refinement is kept
-            (by point-to-plane distances, so ``fit`` is then one):
-            once the right pose has converged, a wrong flip of a nearly symmetric shape fits visibly
-            worse (five ICP runs instead of one).
+        align: which global hypotheses are formed (:mod:`equivreg.hypotheses`). ``"features"``: the
+            paper's closed form, Kabsch on the encoder's features ``Q``. ``"axes"``: the clouds'
+            principal axes, their signs chosen by ``Q`` (closed form; ``"features"`` where two
+            variances of either cloud are within :data:`~equivreg.hypotheses.MIN_GAP`). ``"verify"``
+            (default): the ``"features"`` rotation and the four sign choices of the principal axes,
+            the one that fits best (:func:`~equivreg.hypotheses.verify`) wins — robust on shapes
+            (where the axes are sharper than the features) and on partial scans (where the features
+            are). All three are equivariant and global: the error does not depend on the start.
+        refine: ``"fast"`` (default): every hypothesis gets
+            :data:`~equivreg.hypotheses.POLISH_STEPS` point-to-plane ICP steps on the encoded
+            subsamples before they are compared (:func:`~equivreg.hypotheses.polish`), so a nearly
+            right hypothesis is judged at its converged fit; ``"icp"``: then Open3D point-to-plane ICP
+            on every point from the kept pose (sharper, slower); ``"none"`` (or ``None``): the
+            hypotheses as formed, compared by point distances with the centroids aligned (no
+            iteration at all). Refined results keep the hypothesis before refinement as
+            ``diagnostics["global_rotation"]`` / ``["global_translation"]``.
+
+    Diagnostics: ``hypothesis`` (``"features"`` or ``"axes"``: which was kept), ``fit`` (its
+    :func:`~equivreg.hypotheses.alignment_score` on the compared subsamples, input units:
+    point-to-plane when refined, point distances otherwise), ``runner_up`` (``{"fit_ratio",
+    "angle_deg"}`` of the best pose at least :data:`~equivreg.hypotheses.DISTINCT_DEG` away, or
+    ``None``: a ratio near 1 means another pose fits as well — a symmetric shape).
     """
     if not isinstance(model, EquivRegModel):
         model = load_model(model)
@@ -201,8 +216,9 @@ def register_many(
         raise InputError(f"votes must be >= 1, got {votes}")
     if align not in ("verify", "features", "axes"):
         raise InputError(f"align must be 'verify', 'features' or 'axes', got {align!r}")
-    if refine not in (None, "icp"):
-        raise InputError(f"refine must be None or 'icp', got {refine!r}")
+    refine = "none" if refine is None else refine
+    if refine not in ("fast", "icp", "none"):
+        raise InputError(f"refine must be 'fast', 'icp' or 'none', got {refine!r}")
     if precision == "auto":
         precision = "float32" if model.trained else "float64"
     dtype = {"float32": torch.float32, "float64": torch.float64}.get(precision)
@@ -284,8 +300,10 @@ def register_many(
         alignment = model.align(q_src, q_tgt)
     frames = {inp: hypotheses.principal_frames(pts) for inp, pts in enumerate(inputs)} if align != "features" else {}
 
-    def choose(i: int) -> tuple[list[np.ndarray], list[str], int, list[float | None]]:
-        """Pair ``i``'s global hypotheses, names, the kept one and every score."""
+    steps = 0 if refine == "none" else hypotheses.POLISH_STEPS
+
+    def choose(i: int) -> tuple[list[np.ndarray], list[str], hypotheses.Verified]:
+        """Pair ``i``'s global hypotheses, their names and their verification."""
         a, b = pair_slots[i]
         cands, names = [alignment.rotation[i].numpy()], ["features"]
         if align != "features":
@@ -296,8 +314,7 @@ def register_many(
             else:
                 cands += list(hypotheses.axes_rotations(axes_s, axes_t))
                 names += ["axes"] * 4
-        best, scores = hypotheses.select(samples[a], samples[b], cands) if len(cands) > 1 else (0, [None])
-        return cands, names, best, scores
+        return cands, names, hypotheses.verify(samples[a], samples[b], cands, steps=steps)
 
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
     with ThreadPoolExecutor(max_workers=max(1, min(torch.get_num_threads(), len(pair_slots)))) as pool:
@@ -305,30 +322,29 @@ def register_many(
     results = []
     for i, (a, b) in enumerate(pair_slots):
         src_pts, tgt_pts = inputs[slot_input[a]], inputs[slot_input[b]]
-        cands, names, best, scores = chosen[i]
+        cands, names, verified = chosen[i]
+        best = verified.best
         c_src, c_tgt = src_pts.mean(axis=0), tgt_pts.mean(axis=0)  # of every point: the translation's best estimate
         s = alignment.singular_values[i].numpy()
         confidence = float((s[1] + s[2]) / (2.0 * s[0])) if s[0] > 0 else 0.0
         diagnostics = {"model": model.name, "points": [len(clouds[a][0]), len(clouds[b][0])], "votes": [len(clouds[a]), len(clouds[b])],
-                       "align": align}
-        if refine:
-            from .refine import estimate_normals, refine_icp
-
-            starts = np.tile(np.eye(4), (len(cands), 1, 1))  # [K, 4, 4]: every hypothesis, centroids aligned
-            starts[:, :3, :3] = cands
-            starts[:, :3, 3] = c_tgt - starts[:, :3, :3] @ c_src
-            refined = refine_icp(src_pts, tgt_pts, starts)  # one preparation of the clouds for all of them
-            if len(refined) > 1:  # refined, a wrong flip of a nearly symmetric shape fits visibly worse
-                best, scores = hypotheses.select(samples[a], samples[b], [T[:3, :3] for T in refined], [T[:3, 3] for T in refined],
-                                                 normals=(estimate_normals(samples[a]), estimate_normals(samples[b])))
-            # the global estimate is the kept hypothesis before its refinement
-            diagnostics |= {"global_rotation": cands[best].tolist(), "global_translation": (c_tgt - cands[best] @ c_src).tolist(),
-                            "refine": "icp"}
-            R, t = refined[best][:3, :3].copy(), refined[best][:3, 3].copy()
-        else:
+                       "align": align, "refine": refine}
+        if refine == "none":
             R = cands[best]
             t = c_tgt - R @ c_src
-        diagnostics |= {"hypothesis": names[best], "fit": scores[best]}
+        else:  # the global estimate is the kept hypothesis before its refinement
+            diagnostics |= {"global_rotation": cands[best].tolist(), "global_translation": (c_tgt - cands[best] @ c_src).tolist()}
+            R, t = verified.rotations[best], verified.translations[best]
+            if refine == "icp":
+                from .refine import refine_icp
+
+                start_pose = np.eye(4)
+                start_pose[:3, :3], start_pose[:3, 3] = R, t
+                T = refine_icp(src_pts, tgt_pts, start_pose)
+                R, t = T[:3, :3].copy(), T[:3, 3].copy()
+        runner = verified.runner_up
+        diagnostics |= {"hypothesis": names[best], "fit": verified.scores[best],
+                        "runner_up": None if runner is None else {"fit_ratio": runner[0], "angle_deg": runner[1]}}
         resid = float((q_tgt[i] - q_src[i] @ torch.from_numpy(R).T).norm() / q_tgt[i].norm().clamp_min(1e-300))
         results.append(
             RegistrationResult(

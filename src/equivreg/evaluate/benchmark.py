@@ -176,13 +176,14 @@ def _evaluate(cases: list[Case], transforms: list[np.ndarray], rng: np.random.Ge
 
 
 #: ``equivreg(VARIANT)``: the neighbourhoods of the supplement's ablation (on the paper's closed
-#: form, the features being what it compares) or one of ``register``'s ``align`` modes.
+#: form, the features being what it compares) or one of ``register``'s ``align`` modes, unrefined
+#: (closed forms: what the hypotheses alone are worth).
 _VARIANTS = {
-    "knn": {"align": "features"},  # = features: the ablation's label for the default neighbourhoods
-    "ball": {"align": "features", "radius": BALL_RADIUS},
-    "features": {"align": "features"},
-    "axes": {"align": "axes"},
-    "verify": {"align": "verify"},
+    "knn": {"align": "features", "refine": "none"},  # = features: the ablation's label for the default neighbourhoods
+    "ball": {"align": "features", "refine": "none", "radius": BALL_RADIUS},
+    "features": {"align": "features", "refine": "none"},
+    "axes": {"align": "axes", "refine": "none"},
+    "verify": {"align": "verify", "refine": "none"},
 }
 
 

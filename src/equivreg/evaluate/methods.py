@@ -110,16 +110,16 @@ def pca(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
-def _equivreg(pairs: Sequence[Pair], opts: dict, refine: str | None = None) -> list[np.ndarray]:
+def _equivreg(pairs: Sequence[Pair], opts: dict) -> list[np.ndarray]:
     from ..registration import register_many
 
     results = register_many(list(pairs), model=opts.get("model"), points=opts.get("points", 1024), seed=opts.get("seed", 0),
-                            align=opts.get("align", "verify"), refine=refine)
+                            align=opts.get("align", "verify"), refine=opts.get("refine", "fast"))
     return [r.transform for r in results]
 
 
 def _equivreg_icp(pairs: Sequence[Pair], opts: dict) -> list[np.ndarray]:
-    return _equivreg(pairs, opts, refine="icp")
+    return _equivreg(pairs, opts | {"refine": "icp"})
 
 
 def _then_icp(fn: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
@@ -136,7 +136,7 @@ METHODS: dict[str, Method] = {
     "fpfh-ransac+icp": Method("fpfh-ransac+icp", _per_pair(_then_icp(fpfh_ransac))),
     "pca": Method("pca", _per_pair(pca)),
 }
-DEFAULT_METHODS = ("equivreg", "equivreg+icp", "equivreg(features)", "equivreg(axes)", "icp", "icp-plane", "fpfh-ransac", "fgr", "fpfh-ransac+icp", "pca")
+DEFAULT_METHODS = ("equivreg", "equivreg+icp", "equivreg(verify)", "equivreg(features)", "equivreg(axes)", "icp", "icp-plane", "fpfh-ransac", "fgr", "fpfh-ransac+icp", "pca")
 
 
 def run_method(name: str, pairs: Sequence[Pair], opts: dict) -> tuple[list[np.ndarray], float]:
