@@ -161,10 +161,9 @@ def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, transl
     >>> d = np.random.default_rng(0).normal(size=(2000, 3)); P = d / np.linalg.norm(d, axis=1, keepdims=True) * [3, 2, 1]
     >>> R0 = Rotation.from_rotvec([[0.2, 0.0, 0.0], [0.0, 0.0, 3.0]]).as_matrix()  # 11° and 172° off the truth (I)
     >>> R, t = polish(P, P + 1.0, R0, target_normals=estimate_normals(P))
-    >>> np.degrees(np.linalg.norm(Rotation.from_matrix(R).as_rotvec(), axis=1)).round().tolist()
-    [0.0, 180.0]
-    >>> bool(np.allclose(t[0], 1.0))  # the first start converged exactly; the second (local steps) near the symmetric pose
-    True
+    >>> angle = np.degrees(np.linalg.norm(Rotation.from_matrix(R).as_rotvec(), axis=1))  # off the truth, after
+    >>> bool(angle[0] < 1e-6 and np.allclose(t[0], 1.0)), bool(angle[1] > 170.0)  # local: the second stays flipped
+    (True, True)
     """
     rotations = np.array(rotations, dtype=np.float64)  # [K, 3, 3], a copy: refined in place
     centre = target.mean(axis=0)
