@@ -1,6 +1,7 @@
 """Turn a training run into shipped weights: ``src/equivreg/weights/<name>.pt`` + ``<name>.md``.
 
     .venv/bin/python scripts/export_weights.py RUN_DIR NAME [--checkpoint best.pt] [--command "..."]
+    .venv/bin/python scripts/export_weights.py NAME --card-only --results docs   # new benchmark rows only
 
 The weights file is the run's checkpoint without optimiser and RNG state (model + configs + the
 run's config and step); the model card is generated from the run: data, the exact command, hours
@@ -29,8 +30,9 @@ def benchmark_section(results: Path, name: str) -> str:
     command = head.split("`")[1] if "`" in head else "?"
     page_weights = head.split("weights `")[1].split("`")[0] if "weights `" in head else None
     lines = ["", f"## Benchmark (`{command}`; full tables in `docs/results.md`)", "",
-             "`equivreg` is `register`'s default (`--align verify`: feature and principal-axes hypotheses, verified); "
-             "`equivreg(features)` the paper's closed form alone; `+icp` refines every hypothesis.", "",
+             "`equivreg` is `register`'s default (`--align verify --refine fast`: feature and principal-axes hypotheses, "
+             "each polished by point-to-plane steps, the best fit kept); `+icp` then ICP on every point; "
+             "`equivreg(verify)`, `(features)` (the paper's closed form alone), `(axes)`: unrefined closed forms.", "",
              "| suite | data | method | max angle | mean (°) | median (°) | recall 5° | pairs |", "|---|---|---|---|---|---|---|---|"]
     for path in sorted((results / "json").glob("*.json")):
         res = json.loads(path.read_text())
@@ -52,14 +54,26 @@ def benchmark_section(results: Path, name: str) -> str:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("run_dir", type=Path)
+    p.add_argument("run_dir", type=Path, nargs="?", help="the training run (not with --card-only)")
     p.add_argument("name")
     p.add_argument("--checkpoint", default="best.pt")
-    p.add_argument("--command", required=True, help="the exact command that made the run (for the card)")
+    p.add_argument("--command", help="the exact command that made the run (for the card; required unless --card-only)")
+    p.add_argument("--card-only", action="store_true", help="keep the shipped weights and the card's training facts "
+                   "(the run may be gone) and replace only its benchmark section, from --results")
     p.add_argument("--data-note", help="how the data sources were made (for the card)")
     p.add_argument("--results", type=Path, help="a `equivreg benchmark all` output folder (its json/): adds the "
                    "benchmark's equivreg rows at the largest angle to the card")
     args = p.parse_args()
+    if args.card_only:
+        path = WEIGHTS_DIR / f"{args.name}.md"
+        if not args.results or not path.is_file():
+            p.error(f"--card-only needs --results and an existing card ({path})")
+        card = path.read_text().split("\n## Benchmark")[0].rstrip("\n") + "\n" + benchmark_section(args.results, args.name)
+        path.write_text(card)
+        print(card)
+        return
+    if args.run_dir is None or not args.command:
+        p.error("RUN_DIR and --command are required (or --card-only)")
 
     src = args.run_dir / args.checkpoint
     payload = torch.load(src, weights_only=True)

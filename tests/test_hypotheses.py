@@ -203,3 +203,35 @@ def test_select_scores_big_clouds_on_a_subset(monkeypatch):
     R = _rotation(16)
     best, scores = select(P, P @ R.T, [np.eye(3), R], max_points=1000)  # every 9th point
     assert sizes == [1000, 1000] and best == 1 and scores[1] < 1e-9 < scores[0]
+
+
+def test_point_distances_break_a_tie_of_surfaces(monkeypatch):
+    """Poses whose point-to-plane fits are within TIE_RATIO are decided by point distances."""
+    from equivreg import hypotheses
+
+    calls = []
+
+    def fake_select(source, target, rotations, translations=None, *, max_points=4096, normals=None):
+        calls.append(normals is not None)
+        scores = [1.00, 1.02, 2.00] if normals is not None else [0.5, 0.3][: len(rotations)]
+        return int(np.argmin(scores)), scores
+
+    monkeypatch.setattr(hypotheses, "select", fake_select)
+    P = asymmetric_cloud(300, seed=41)
+    v = verify(P, P, [np.eye(3), _rotation(42), _rotation(43)])
+    assert calls == [True, False] and v.best == 1  # the first two tie on surfaces; the second fits the samples
+
+
+def test_a_surface_of_revolution_is_reported_as_ambiguous():
+    """Noisy copies of a surface of revolution: turned 180° about its axis it lies on itself (the
+    point-to-plane fits tie within 2 %), but only the true pose puts each sample back near its own."""
+    rng = np.random.default_rng(40)
+    z = rng.uniform(-1.0, 1.0, 1500)
+    phi = rng.uniform(0.0, 2 * np.pi, 1500)
+    r = 0.4 + 0.2 * z + 0.1 * z**2  # a bottle-like profile, no symmetry top to bottom
+    P = np.c_[r * np.cos(phi), r * np.sin(phi), 1.5 * z]
+    turn = np.diag([-1.0, -1.0, 1.0])  # 180° about the axis of revolution
+    src, tgt = (P + 0.02 * rng.normal(size=P.shape) for _ in range(2))
+    v = verify(src, tgt, [turn, np.eye(3)])
+    assert v.best == 1 and _err(v.rotations[1], np.eye(3)) < 2.0
+    assert v.runner_up is not None and v.runner_up[0] > 0.97 and v.runner_up[1] > 170.0

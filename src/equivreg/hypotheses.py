@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 __all__ = ["principal_frames", "relative_gap", "axes_rotations", "feature_signed_axes", "alignment_score", "select",
-           "polish", "verify", "Verified", "MIN_GAP", "POLISH_STEPS", "DISTINCT_DEG", "AMBIGUOUS_RATIO"]
+           "polish", "verify", "Verified", "MIN_GAP", "POLISH_STEPS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO"]
 
 #: Smallest relative gap between successive variances for which principal axes are trusted: below it
 #: the sampling noise of 1024 points (≈ 1/√N of the variance) turns the axes within the plane of the
@@ -42,9 +42,17 @@ POLISH_STEPS = 5
 #: Poses this far apart (degrees) count as different answers for :attr:`Verified.runner_up`.
 DISTINCT_DEG = 10.0
 
+#: Polished poses whose point-to-plane fits are within this ratio of the best are tied, and
+#: :func:`verify` keeps the one with the best point-distance fit among them. Surfaces cannot tell a
+#: symmetric shape's poses apart; identical samples can (a re-observed cloud, noisy copies): on the
+#: noisy copies of a bottle turned 174° about its axis the fits were 0.00601 (turned) and 0.00607
+#: (true) point-to-plane, but 0.0146 against 0.0133 in point distance. On ModelNet10 test shapes
+#: (0° and 180°, 238 pairs each) noise 1.23° → 0.52° mean, resampling 14.2° → 13.5°, densities 18.9° → 21.1°.
+TIE_RATIO = 0.97
+
 #: A runner-up fit ratio from which the kept pose counts as ambiguous (another pose fits nearly as
-#: well). On ModelNet10 resampled pairs at 180° (120 test shapes) it flagged 9 of the 11 poses off by
-#: more than 10° and 7 of the 108 right ones; the mean error of the unflagged pairs was 2.4°.
+#: well). On ModelNet10 resampled pairs at 180° (120 test shapes) it flagged 8 of the 10 poses off by
+#: more than 10° and 8 of the 109 right ones; the mean error of the unflagged pairs was 2.4°.
 AMBIGUOUS_RATIO = 0.9
 
 # After this many steps, poses whose trimmed mean distance exceeds the best one's by this factor
@@ -207,8 +215,9 @@ class Verified:
     scores: list[float]  # per pose: alignment_score (point-to-plane when polished)
     best: int
     #: ``(fit ratio, angle)`` of the best-fitting pose at least :data:`DISTINCT_DEG` from the kept
-    #: one: ratio = kept fit / its fit, in ``(0, 1]``; near 1 means another pose fits as well (a
-    #: symmetric shape: the rotation is ambiguous). ``None`` when every pose agrees with the kept one.
+    #: one: ratio = kept fit / its fit, in ``(0, 1]`` (up to ``1 / TIE_RATIO`` when point
+    #: distances broke a tie); near 1 means another pose fits as well (a symmetric shape: the
+    #: rotation is ambiguous). ``None`` when every pose agrees with the kept one.
     runner_up: tuple[float, float] | None
 
 
@@ -221,8 +230,9 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: Sequence[np.ndarra
     """Check the hypotheses ``rotations`` (centroids aligned) on two clouds and keep the best.
 
     With ``steps > 0`` every hypothesis is first refined by :func:`polish` and scored by
-    point-to-plane distances (normals: :func:`equivreg.refine.estimate_normals`); with ``steps=0``
-    the hypotheses are scored as they are, by point distances. Clouds larger than ``max_points`` are
+    point-to-plane distances (normals: :func:`equivreg.refine.estimate_normals`), point distances
+    breaking ties (:data:`TIE_RATIO`); with ``steps=0`` the hypotheses are scored as they are, by
+    point distances. Clouds larger than ``max_points`` are
     used at every ``⌈N / max_points⌉``-th point (see :func:`select`).
 
     >>> rng = np.random.default_rng(0); src = rng.normal(size=(300, 3)) * [3, 2, 1]
@@ -242,6 +252,10 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: Sequence[np.ndarra
         normals = None
         translations = target.mean(axis=0) - np.einsum("kij,j->ki", rotations, source.mean(axis=0))
     best, scores = select(src, tgt, list(rotations), list(translations), max_points=max_points, normals=normals)
+    tied = [k for k, score in enumerate(scores) if score * TIE_RATIO <= scores[best]]
+    if normals is not None and len(tied) > 1:  # surfaces cannot tell these apart; the samples may
+        _, point_scores = select(src, tgt, list(rotations[tied]), list(translations[tied]), max_points=max_points)
+        best = tied[int(np.argmin(point_scores))]
     others = [(scores[best] / max(s, 1e-300), _angle_deg(rotations[best], R)) for s, R in zip(scores, rotations)]
     others = [o for o in others if o[1] >= DISTINCT_DEG]
     return Verified(rotations, translations, scores, best, max(others) if others else None)

@@ -1,0 +1,82 @@
+"""How much of ``register``'s mean error is symmetry: flagged, and geometrically undecidable.
+
+    .venv/bin/python benchmarks/bench_ambiguity.py [--dataset modelnet40] [--limit 30] [--json OUT]
+
+For the modelnet suites' pairs at the maximum angle 180° (the benchmark's own pairs and seeds), with
+the shipped default weights and ``register``'s defaults, it reports per suite:
+
+* the mean and median rotation error, and the pairs off by more than 10°;
+* ``flagged``: results with ``ambiguous`` set (another pose fits nearly as well, see
+  :data:`equivreg.hypotheses.AMBIGUOUS_RATIO`), how many of the > 10° errors they catch, and the
+  mean error of the results that are not flagged — what a caller who rejects flagged results gets;
+* ``undecidable``: > 10° errors where the true pose, polished the same way, fits no better than the
+  returned one (``verify`` on both): no method that chooses by fit can tell them apart, and an
+  equivariant method cannot either for an exactly symmetric shape. Their contribution to the mean is
+  a floor that no training of the weights removes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import warnings
+
+import numpy as np
+
+from equivreg import hypotheses
+from equivreg.data.sampling import farthest_point_sample
+from equivreg.evaluate.benchmark import make_cases
+from equivreg.evaluate.metrics import rotation_errors
+from equivreg.registration import register_many
+
+
+def _encoded(points: np.ndarray, n: int) -> np.ndarray:
+    return farthest_point_sample(points, n) if len(points) > n else points
+
+
+def run(suite: str, dataset: str, limit: int | None) -> dict:
+    cases, label = make_cases(suite, (180.0,), limit=limit, dataset=dataset)
+    results = register_many([(c.pair.source, c.pair.target) for c in cases])
+    err = np.array([float(rotation_errors(r.rotation[None], c.pair.rotation[None])[0]) for r, c in zip(results, cases)])
+    flagged = np.array([r.ambiguous for r in results])
+    undecidable = np.zeros(len(cases), dtype=bool)
+    for i, (res, case) in enumerate(zip(results, cases)):
+        if err[i] <= 10.0:
+            continue
+        n = min(1024, len(case.pair.source), len(case.pair.target))  # as register: both at one density
+        src, tgt = _encoded(case.pair.source, n), _encoded(case.pair.target, n)
+        v = hypotheses.verify(src, tgt, [res.rotation, case.pair.rotation])  # the returned pose vs the truth, both polished
+        undecidable[i] = v.scores[1] >= v.scores[0]
+    wrong = err > 10.0
+    return {
+        "suite": suite, "dataset": label, "pairs": len(cases), "mean_deg": float(err.mean()), "median_deg": float(np.median(err)),
+        "wrong": int(wrong.sum()), "flagged": int(flagged.sum()), "wrong_flagged": int((wrong & flagged).sum()),
+        "mean_unflagged_deg": float(err[~flagged].mean()) if (~flagged).any() else float("nan"),
+        "undecidable": int(undecidable.sum()), "undecidable_share_of_mean_deg": float(err[undecidable].sum() / len(cases)),
+        "mean_without_undecidable_deg": float(err[~undecidable].mean()),
+        "undecidable_classes": sorted({c.category for c, u in zip(cases, undecidable) if u}),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--dataset", default="modelnet40", choices=("modelnet40", "modelnet10"))
+    ap.add_argument("--limit", type=int, default=30, help="shapes per suite, evenly spread (0: all)")
+    ap.add_argument("--json", metavar="OUT")
+    args = ap.parse_args()
+    warnings.simplefilter("ignore")
+    rows = [run(s, args.dataset, args.limit or None) for s in ("modelnet-noise", "modelnet-density", "modelnet-resample")]
+    print(f"{rows[0]['dataset']}; max angle 180°; register's defaults, shipped default weights\n")
+    print("| suite | mean° | median° | > 10° | flagged (of them > 10°) | mean° unflagged | undecidable > 10° | their share of the mean° | mean° without them | undecidable classes |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['suite']} | {r['mean_deg']:.2f} | {r['median_deg']:.2f} | {r['wrong']}/{r['pairs']} | {r['flagged']} ({r['wrong_flagged']}) | "
+              f"{r['mean_unflagged_deg']:.2f} | {r['undecidable']} | {r['undecidable_share_of_mean_deg']:.2f} | "
+              f"{r['mean_without_undecidable_deg']:.2f} | {', '.join(r['undecidable_classes'])} |")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
