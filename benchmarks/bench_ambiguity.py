@@ -2,17 +2,18 @@
 
     .venv/bin/python benchmarks/bench_ambiguity.py [--dataset modelnet40] [--limit 30] [--json OUT]
 
-For the modelnet suites' pairs at the maximum angle 180° (the benchmark's own pairs and seeds), with
+For the modelnet suites' pairs at the maximum angle 180° (the benchmark's own: its angles and seed), with
 the shipped default weights and ``register``'s defaults, it reports per suite:
 
 * the mean and median rotation error, and the pairs off by more than 10°;
 * ``flagged``: results with ``ambiguous`` set (another pose fits nearly as well, see
   :data:`equivreg.hypotheses.AMBIGUOUS_RATIO`), how many of the > 10° errors they catch, and the
   mean error of the results that are not flagged — what a caller who rejects flagged results gets;
-* ``undecidable``: > 10° errors where the true pose, polished the same way, fits no better than the
-  returned one (``verify`` on both): no method that chooses by fit can tell them apart, and an
-  equivariant method cannot either for an exactly symmetric shape. Their contribution to the mean is
-  a floor that no training of the weights removes.
+* ``undecidable``: > 10° errors where ``verify`` itself, given the returned pose and the true one
+  (both polished again from there, its own scores and tie rule), still keeps the returned pose: the
+  choice by fit cannot tell them apart — nor can an equivariant method for an exactly symmetric
+  shape. Their share of the mean is a floor that better weights do not remove (the choice, not the
+  hypotheses, fails there); "mean without them" counts them as 0°.
 """
 
 from __future__ import annotations
@@ -25,9 +26,12 @@ import numpy as np
 
 from equivreg import hypotheses
 from equivreg.data.sampling import farthest_point_sample
-from equivreg.evaluate.benchmark import make_cases
+from equivreg.evaluate.benchmark import ANGLES, make_cases
 from equivreg.evaluate.metrics import rotation_errors
 from equivreg.registration import register_many
+
+
+POINTS = 1024  # register's default, both clouds at one density as it does
 
 
 def _encoded(points: np.ndarray, n: int) -> np.ndarray:
@@ -35,25 +39,25 @@ def _encoded(points: np.ndarray, n: int) -> np.ndarray:
 
 
 def run(suite: str, dataset: str, limit: int | None) -> dict:
-    cases, label = make_cases(suite, (180.0,), limit=limit, dataset=dataset)
-    results = register_many([(c.pair.source, c.pair.target) for c in cases])
+    cases, label = make_cases(suite, ANGLES, limit=limit, dataset=dataset)  # the page's pairs (one generator for all angles)
+    cases = [c for c in cases if c.max_angle == 180.0]
+    results = register_many([(c.pair.source, c.pair.target) for c in cases], points=POINTS)
     err = np.array([float(rotation_errors(r.rotation[None], c.pair.rotation[None])[0]) for r, c in zip(results, cases)])
     flagged = np.array([r.ambiguous for r in results])
     undecidable = np.zeros(len(cases), dtype=bool)
     for i, (res, case) in enumerate(zip(results, cases)):
         if err[i] <= 10.0:
             continue
-        n = min(1024, len(case.pair.source), len(case.pair.target))  # as register: both at one density
+        n = min(POINTS, len(case.pair.source), len(case.pair.target))
         src, tgt = _encoded(case.pair.source, n), _encoded(case.pair.target, n)
-        v = hypotheses.verify(src, tgt, [res.rotation, case.pair.rotation])  # the returned pose vs the truth, both polished
-        undecidable[i] = v.scores[1] >= v.scores[0]
+        undecidable[i] = hypotheses.verify(src, tgt, [res.rotation, case.pair.rotation]).best == 0
     wrong = err > 10.0
     return {
         "suite": suite, "dataset": label, "pairs": len(cases), "mean_deg": float(err.mean()), "median_deg": float(np.median(err)),
         "wrong": int(wrong.sum()), "flagged": int(flagged.sum()), "wrong_flagged": int((wrong & flagged).sum()),
         "mean_unflagged_deg": float(err[~flagged].mean()) if (~flagged).any() else float("nan"),
         "undecidable": int(undecidable.sum()), "undecidable_share_of_mean_deg": float(err[undecidable].sum() / len(cases)),
-        "mean_without_undecidable_deg": float(err[~undecidable].mean()),
+        "mean_without_undecidable_deg": float(np.where(undecidable, 0.0, err).mean()),
         "undecidable_classes": sorted({c.category for c, u in zip(cases, undecidable) if u}),
     }
 

@@ -31,7 +31,7 @@ def benchmark_section(results: Path, name: str) -> str:
     page_weights = head.split("weights `")[1].split("`")[0] if "weights `" in head else None
     lines = ["", f"## Benchmark (`{command}`; full tables in `docs/results.md`)", "",
              "`equivreg` is `register`'s default (`--align verify --refine fast`: feature and principal-axes hypotheses, "
-             "each polished by point-to-plane steps, the best fit kept); `+icp` then ICP on every point; "
+             "each polished by point-to-plane steps, the best fit kept); `+icp`: every polished pose refined by ICP, compared again; "
              "`equivreg(verify)`, `(features)` (the paper's closed form alone), `(axes)`: unrefined closed forms.", "",
              "| suite | data | method | max angle | mean (°) | median (°) | recall 5° | pairs |", "|---|---|---|---|---|---|---|---|"]
     for path in sorted((results / "json").glob("*.json")):

@@ -209,7 +209,9 @@ def test_register_warns_when_a_symmetric_shape_makes_the_pose_ambiguous(tmp_path
     np.save(tmp_path / "a1.npy", P)
     np.save(tmp_path / "a2.npy", rotated(P, seed=33)[0])
     code, out, err = run(capsys, "register", str(tmp_path / "e1.npy"), str(tmp_path / "e2.npy"), "--weights", "init:tiny")
-    assert code == 0 and "ambiguous" in err and "runner-up pose: 18" in out  # ~180° away
+    angle = float(out.split("runner-up pose: ")[1].split(" deg")[0])
+    assert code == 0 and "ambiguous" in err and angle > 170.0
     code, out, err = run(capsys, "register", str(tmp_path / "a1.npy"), str(tmp_path / "a2.npy"), "--json", "--weights", "init:tiny")
     rec = json.loads(out)
-    assert code == 0 and "ambiguous" not in err and rec["ambiguous"] is False and rec["runner_up"]["fit_ratio"] < 0.5
+    assert code == 0 and "ambiguous" not in err and rec["ambiguous"] is False
+    assert rec["runner_up"] is not None and rec["runner_up"]["fit_ratio"] < 0.5

@@ -155,15 +155,17 @@ def test_align_is_checked():
         register(P, P, model="init:tiny", align="pca")
 
 
-def test_refine_icp_starts_from_the_verified_pose(monkeypatch):
-    """``refine="icp"``: one ICP on every point, from the pose the fast verification kept."""
+def test_refine_icp_refines_every_polished_pose_and_compares_again(monkeypatch):
+    """``refine="icp"``: one ICP call on every point for the stack of polished poses; the one that
+    fits best afterwards is returned (the global estimate: that hypothesis before any refinement)."""
     from equivreg import refine
 
     runs = []
 
     def recording_icp(source, target, transform):
-        runs.append(np.asarray(transform).copy())
-        return real(source, target, transform)
+        out = real(source, target, transform)
+        runs.append((np.asarray(transform).copy(), out.copy()))
+        return out
 
     real = refine.refine_icp
     monkeypatch.setattr(refine, "refine_icp", recording_icp)
@@ -171,10 +173,16 @@ def test_refine_icp_starts_from_the_verified_pose(monkeypatch):
     tgt = tgt + [0.5, -0.2, 0.1]
     fast = register(src, tgt, model="init:tiny")
     res = register(src, tgt, model="init:tiny", refine="icp")
-    assert len(runs) == 1 and runs[0].shape == (4, 4) and res.diagnostics["refine"] == "icp"
-    assert np.allclose(runs[0][:3, :3], fast.rotation) and np.allclose(runs[0][:3, 3], fast.translation)
-    assert res.diagnostics["global_rotation"] == fast.diagnostics["global_rotation"]
+    assert len(runs) == 1 and runs[0][0].shape == (5, 4, 4) and res.diagnostics["refine"] == "icp"
+    starts, refined = runs[0]
+    assert any(np.allclose(T[:3, :3], fast.rotation) and np.allclose(T[:3, 3], fast.translation) for T in starts)
+    normals = (estimate_normals(src), estimate_normals(tgt))
+    fits = [alignment_score(src, tgt, T[:3, :3], T[:3, 3], normals=normals) for T in refined]
+    kept = next(k for k, T in enumerate(refined) if np.allclose(T[:3, :3], res.rotation))
+    assert fits[kept] == pytest.approx(min(fits)) and res.diagnostics["fit"] == pytest.approx(fits[kept])
+    assert res.diagnostics["hypothesis"] == ("features" if kept == 0 else "axes")
     assert _err(res.rotation, R) < 0.5 and np.abs(res.translation - [0.5, -0.2, 0.1]).max() < 0.02
+    assert max(fits) > 2 * min(fits)  # the other sign choices converged elsewhere
 
 
 def test_refine_is_checked():
@@ -235,3 +243,31 @@ def test_a_surface_of_revolution_is_reported_as_ambiguous():
     v = verify(src, tgt, [turn, np.eye(3)])
     assert v.best == 1 and _err(v.rotations[1], np.eye(3)) < 2.0
     assert v.runner_up is not None and v.runner_up[0] > 0.97 and v.runner_up[1] > 170.0
+
+
+def test_pruned_poses_stop_where_they_were_and_the_others_run_alone():
+    """The batch's bookkeeping: a pose far worse after one step (here the middle one) keeps its
+    one-step pose; every other pose ends where it would have been polished on its own."""
+    src, tgt, _ = _noisy_pair(44)
+    starts = axes_rotations(principal_frames(src)[1], principal_frames(tgt)[1])[[0, 1, 2]]
+    normals = estimate_normals(tgt)
+    one = [polish(src, tgt, starts[k : k + 1], target_normals=normals, steps=1) for k in range(3)]
+    alone = [polish(src, tgt, starts[k : k + 1], target_normals=normals) for k in range(3)]
+    R, t = polish(src, tgt, starts, target_normals=normals)
+    moved = [np.linalg.norm(R[k] - alone[k][0][0]) < 1e-12 for k in range(3)]
+    pruned = [np.linalg.norm(R[k] - one[k][0][0]) < 1e-12 and np.linalg.norm(t[k] - one[k][1][0]) < 1e-12 for k in range(3)]
+    assert all(m or p for m, p in zip(moved, pruned)) and any(pruned) and moved.count(True) >= 1
+
+
+def test_verify_uses_a_subset_of_big_clouds_and_stays_exact():
+    P = asymmetric_cloud(9000, seed=45)
+    R = _rotation(46)
+    v = verify(P, P @ R.T + 2.0, axes_rotations(principal_frames(P)[1], principal_frames(P @ R.T)[1]), max_points=1000)
+    assert _err(v.rotations[v.best], R) < 1e-6 and np.allclose(v.translations[v.best], 2.0)
+
+
+def test_point_spacing_ignores_duplicated_points():
+    from equivreg.refine import point_spacing
+
+    P = asymmetric_cloud(500, seed=47)
+    assert point_spacing(np.r_[P, P]) == pytest.approx(point_spacing(P), rel=0.3) and point_spacing(np.r_[P, P]) > 0

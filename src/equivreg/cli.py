@@ -63,8 +63,8 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
                    help="subsample both clouds of a pair to the smaller one's count, so that the encoder sees "
                    "one density on both sides (default: on)")
     p.add_argument("--align", choices=("verify", "features", "axes"), default="verify",
-                   help="verify (default): the feature rotation and the principal-axes rotations, the one with the "
-                   "smallest nearest-neighbour distance wins; features: the paper's closed form (Kabsch on the learned "
+                   help="verify (default): the feature rotation and the principal-axes rotations, the one that fits "
+                   "best wins (see --refine); features: the paper's closed form (Kabsch on the learned "
                    "features); axes: principal axes with signs chosen by the features (features where two variances of a cloud "
                    "are within 2%%)")
 
@@ -84,8 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="estimate the rotation (and translation) aligning SOURCE onto TARGET",
         description="Estimate R and t with target ≈ R·source + t. Clouds: PLY, PCD, XYZ/TXT/CSV, NPY/NPZ; "
         "meshes (OFF, OBJ, STL, GLB, PLY with faces) are sampled on their surface. The rotation is "
-        "global: its accuracy does not depend on the initial angle. t aligns the centroids (exact for "
-        "fully overlapping clouds).",
+        "global: its accuracy does not depend on the initial angle. t comes from the polish of the kept "
+        "pose (--refine fast, icp) or aligns the centroids (--refine none; exact for fully overlapping clouds).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="JSON keys: source, target, rotation (3x3, row-major, target ≈ R·source), translation, "
         "quaternion (w, x, y, z), confidence, residual, singular_values, seconds, hypothesis (features or axes: "
@@ -103,8 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
     reg.add_argument("--json", action="store_true", help="print JSON (one object per pair and line) instead of text")
     reg.add_argument("--refine", choices=("fast", "icp", "none"), default="fast",
                      help="fast (default): a few point-to-plane ICP steps for every hypothesis on the encoded "
-                     "subsamples before they are compared; icp: then Open3D ICP on every point from the kept pose "
-                     "(sharper, slower); none: the closed-form hypotheses as they are")
+                     "subsamples before they are compared; icp: then Open3D ICP on every point from every polished pose, "
+                     "compared again (sharper, about twice as slow); none: the closed-form hypotheses as they are")
     _add_model_options(reg)
 
     prep = sub.add_parser(
@@ -156,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("suite", help="a suite name, speed, or all")
     bench.add_argument("--methods", help="comma-separated (default: all): equivreg, equivreg+icp, equivreg(verify), equivreg(features), "
                        "equivreg(axes), icp, icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, pca. equivreg is register's default "
-                       "(feature and principal-axes hypotheses, polished and verified), equivreg+icp then ICP on every point; "
+                       "(feature and principal-axes hypotheses, polished and verified), equivreg+icp those refined by ICP on every point; "
                        "unrefined closed forms: equivreg(verify) the same hypotheses, equivreg(features) the paper's method alone, "
                        "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; "
                        "equivreg@WEIGHTS runs with other weights (e.g. equivreg@tiny-7scenes)")

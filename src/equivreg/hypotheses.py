@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 __all__ = ["principal_frames", "relative_gap", "axes_rotations", "feature_signed_axes", "alignment_score", "select",
-           "polish", "verify", "Verified", "MIN_GAP", "POLISH_STEPS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO"]
+           "polish", "verify", "rank", "Verified", "MIN_GAP", "POLISH_STEPS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO"]
 
 #: Smallest relative gap between successive variances for which principal axes are trusted: below it
 #: the sampling noise of 1024 points (≈ 1/√N of the variance) turns the axes within the plane of the
@@ -96,6 +96,11 @@ def feature_signed_axes(q_source: np.ndarray, q_target: np.ndarray, axes_source:
     return cands[int(np.argmin(resid))]
 
 
+def _strided(rows: np.ndarray, n: int, max_points: int) -> np.ndarray:
+    """Every ``⌈n / max_points⌉``-th row (``n``: the cloud's size, the rows may be its normals)."""
+    return rows[:: -(-n // max_points)]
+
+
 def _trimmed_mean(d: np.ndarray, trim: float) -> float:
     return float(np.sort(d)[: max(1, int(trim * len(d)))].mean())
 
@@ -141,25 +146,20 @@ def select(source: np.ndarray, target: np.ndarray, candidates: Sequence[np.ndarr
     >>> select(src, src @ R.T, [np.eye(3), R])[0]
     1
     """
-    step_s, step_t = -(-len(source) // max_points), -(-len(target) // max_points)
-    source, target = source[::step_s], target[::step_t]
     if normals is not None:
-        normals = (normals[0][::step_s], normals[1][::step_t])
+        normals = (_strided(normals[0], len(source), max_points), _strided(normals[1], len(target), max_points))
+    source, target = _strided(source, len(source), max_points), _strided(target, len(target), max_points)
     trees = (cKDTree(source), cKDTree(target))
     ts = [None] * len(candidates) if translations is None else translations
     scores = [alignment_score(source, target, R, t, trees=trees, normals=normals) for R, t in zip(candidates, ts, strict=True)]
     return int(np.argmin(scores)), scores
 
 
-def _strided(points: np.ndarray, max_points: int) -> np.ndarray:
-    return points[:: -(-len(points) // max_points)]
-
-
-def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray | None = None, *,
+def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *,
            target_normals: np.ndarray, steps: int = POLISH_STEPS, trim: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
     """``steps`` Gauss-Newton steps of trimmed point-to-plane ICP for ``K`` poses at once.
 
-    ``rotations`` ``[K, 3, 3]``, ``translations`` ``[K, 3]`` (default: centroids aligned); each step
+    ``rotations`` ``[K, 3, 3]``, each started with the centroids aligned; each step
     matches every moved source point to its nearest target point, keeps the closest ``trim``
     fraction and solves the linearised point-to-plane least squares (about the target's centroid,
     so the result is equivariant to rotating and shifting either cloud). Returns the refined
@@ -176,10 +176,7 @@ def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, transl
     rotations = np.array(rotations, dtype=np.float64)  # [K, 3, 3], a copy: refined in place
     centre = target.mean(axis=0)
     tgt = target - centre  # [M, 3], centred: the linearisation's origin
-    if translations is None:
-        shift = -np.einsum("kij,j->ki", rotations, source.mean(axis=0))  # [K, 3]
-    else:
-        shift = np.array(translations, dtype=np.float64) - centre
+    shift = -np.einsum("kij,j->ki", rotations, source.mean(axis=0))  # [K, 3], in centred coordinates
     tree = cKDTree(tgt)
     n = len(source)
     keep = max(1, int(trim * n))
@@ -242,7 +239,7 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: Sequence[np.ndarra
     (1, True, True)
     """
     rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
-    src, tgt = _strided(source, max_points), _strided(target, max_points)
+    src, tgt = _strided(source, len(source), max_points), _strided(target, len(target), max_points)
     if steps > 0:
         from .refine import estimate_normals
 
@@ -251,11 +248,21 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: Sequence[np.ndarra
     else:
         normals = None
         translations = target.mean(axis=0) - np.einsum("kij,j->ki", rotations, source.mean(axis=0))
-    best, scores = select(src, tgt, list(rotations), list(translations), max_points=max_points, normals=normals)
-    tied = [k for k, score in enumerate(scores) if score * TIE_RATIO <= scores[best]]
+    return rank(src, tgt, rotations, translations, normals=normals, max_points=max_points)
+
+
+def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray, *,
+         normals: tuple[np.ndarray, np.ndarray] | None = None, max_points: int = 4096) -> Verified:
+    """Score the poses ``[K, 3, 3]``, ``[K, 3]`` (:func:`select`; point-to-plane with ``normals``,
+    point distances breaking ties within :data:`TIE_RATIO`), keep the best, find its runner-up."""
+    rotations, translations = np.asarray(rotations, dtype=np.float64), np.asarray(translations, dtype=np.float64)
+    best, scores = select(source, target, list(rotations), list(translations), max_points=max_points, normals=normals)
+    # fits of exact copies are ~1e-16 of the size: below this floor they are equal, not ranked by rounding
+    floor = 1e-9 * float(np.sqrt(((target - target.mean(axis=0)) ** 2).sum(axis=1).mean()))
+    tied = [k for k, score in enumerate(scores) if score * TIE_RATIO <= scores[best] + floor]
     if normals is not None and len(tied) > 1:  # surfaces cannot tell these apart; the samples may
-        _, point_scores = select(src, tgt, list(rotations[tied]), list(translations[tied]), max_points=max_points)
+        _, point_scores = select(source, target, list(rotations[tied]), list(translations[tied]), max_points=max_points)
         best = tied[int(np.argmin(point_scores))]
-    others = [(scores[best] / max(s, 1e-300), _angle_deg(rotations[best], R)) for s, R in zip(scores, rotations)]
+    others = [((scores[best] + floor) / (s + floor), _angle_deg(rotations[best], R)) for s, R in zip(scores, rotations)]
     others = [o for o in others if o[1] >= DISTINCT_DEG]
     return Verified(rotations, translations, scores, best, max(others) if others else None)

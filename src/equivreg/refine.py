@@ -9,12 +9,14 @@ __all__ = ["point_spacing", "estimate_normals", "icp", "refine_icp"]
 
 
 def point_spacing(points: np.ndarray, sample: int = 2048, seed: int = 0) -> float:
-    """Median distance from a point to its nearest neighbour ``d̄`` (on up to ``sample`` points):
+    """Median distance from a point to its nearest other position ``d̄`` (on up to ``sample`` points):
     the scale that ICP thresholds and feature radii are set from, so they fit clouds of any size."""
     rng = np.random.default_rng(seed)
     sub = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
-    d, _ = cKDTree(points).query(sub, k=2)
-    return float(np.median(d[:, 1]))
+    d, _ = cKDTree(points).query(sub, k=min(8, len(points)))  # [S, 8]: a few, past duplicates of the point
+    d = np.where(d > 0, d, np.inf).min(axis=1)  # duplicated points would make it 0 (and every normal a constant axis)
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if len(d) else 0.0
 
 
 def _cloud(points: np.ndarray, spacing: float, normals: bool):

@@ -33,7 +33,8 @@ class RegistrationResult:
 
     Attributes:
         rotation: ``[3, 3]`` rotation ``R`` (column-vector form: ``target ≈ R·source + t``).
-        translation: ``[3]``, the centroids' offset after rotation (the method itself is rotation-only;
+        translation: ``[3]``: from the refinement of the kept pose (``refine="fast"``, ``"icp"``), or
+            the centroids' offset after rotation (``refine="none"``: the method itself is rotation-only;
             for fully overlapping clouds this completes SE(3)).
         singular_values: ``[3]`` singular values of the feature cross-covariance, descending.
         confidence: ``(s₂ + s₃) / (2 s₁)`` in ``[0, 1]`` of the features: near 0 when they are (close
@@ -197,7 +198,7 @@ def register_many(
             :data:`~equivreg.hypotheses.POLISH_STEPS` point-to-plane ICP steps on the encoded
             subsamples before they are compared (:func:`~equivreg.hypotheses.polish`), so a nearly
             right hypothesis is judged at its converged fit; ``"icp"``: then Open3D point-to-plane ICP
-            on every point from the kept pose (sharper, slower); ``"none"`` (or ``None``): the
+            on every point from every polished pose, compared again (sharper, about twice as slow); ``"none"`` (or ``None``): the
             hypotheses as formed, compared by point distances with the centroids aligned (no
             iteration at all). Refined results keep the hypothesis before refinement as
             ``diagnostics["global_rotation"]`` / ``["global_translation"]``.
@@ -329,19 +330,21 @@ def register_many(
         confidence = float((s[1] + s[2]) / (2.0 * s[0])) if s[0] > 0 else 0.0
         diagnostics = {"model": model.name, "points": [len(clouds[a][0]), len(clouds[b][0])], "votes": [len(clouds[a]), len(clouds[b])],
                        "align": align, "refine": refine}
+        if refine == "icp":  # every polished pose refined on every point, then compared again
+            from .refine import estimate_normals, refine_icp
+
+            starts = np.tile(np.eye(4), (len(cands), 1, 1))  # [K, 4, 4]
+            starts[:, :3, :3], starts[:, :3, 3] = verified.rotations, verified.translations
+            refined = refine_icp(src_pts, tgt_pts, starts)  # one preparation of the clouds for all of them
+            verified = hypotheses.rank(samples[a], samples[b], refined[:, :3, :3], refined[:, :3, 3],
+                                       normals=(estimate_normals(samples[a]), estimate_normals(samples[b])))
+            best = verified.best
         if refine == "none":
             R = cands[best]
             t = c_tgt - R @ c_src
         else:  # the global estimate is the kept hypothesis before its refinement
             diagnostics |= {"global_rotation": cands[best].tolist(), "global_translation": (c_tgt - cands[best] @ c_src).tolist()}
-            R, t = verified.rotations[best], verified.translations[best]
-            if refine == "icp":
-                from .refine import refine_icp
-
-                start_pose = np.eye(4)
-                start_pose[:3, :3], start_pose[:3, 3] = R, t
-                T = refine_icp(src_pts, tgt_pts, start_pose)
-                R, t = T[:3, :3].copy(), T[:3, 3].copy()
+            R, t = verified.rotations[best].copy(), verified.translations[best].copy()
         runner = verified.runner_up
         diagnostics |= {"hypothesis": names[best], "fit": verified.scores[best],
                         "runner_up": None if runner is None else {"fit_ratio": runner[0], "angle_deg": runner[1]}}

@@ -3,7 +3,7 @@
 Protocol (the paper's): a pair is built by a condition (:data:`equivreg.data.CONDITIONS`), the
 target rotated by a random axis and an angle uniform up to the column's maximum, then shifted by a
 random translation of half the cloud's RMS radius (methods that estimate translation must undo it;
-equivreg's is the centroids' offset). Suites:
+equivreg's comes from its refinement, or is the centroids' offset unrefined). Suites:
 
 * ``modelnet-copies`` / ``-noise`` / ``-density`` / ``-resample``: ModelNet40 subset (156 shapes,
   ``modelnet40_normal_resampled``, 1024 points); ``dataset="modelnet10"``: the ModelNet10 test split

@@ -142,7 +142,8 @@ def plot_suite(res: dict[str, Any], path: str | Path) -> None:
 METHODS_NOTE = (
     "`equivreg` is `register`'s default (`--align verify --refine fast`): the learned-feature rotation and the four "
     "sign choices of the principal axes, each polished by five point-to-plane ICP steps on the 1024 encoded points, "
-    "the best fit kept; `equivreg+icp` then runs Open3D point-to-plane ICP on every point from it; the closed forms, "
+    "the best fit kept; `equivreg+icp` refines every polished pose by Open3D point-to-plane ICP on every point and "
+    "compares them again; the closed forms, "
     "unrefined: `equivreg(verify)` the same hypotheses compared as they are, `equivreg(features)` the paper's method "
     "alone (Kabsch on the features), `equivreg(axes)` the principal axes signed by the features. The baselines' "
     "parameters are listed in `equivreg/evaluate/methods.py`."
