@@ -35,7 +35,7 @@ __all__ = ["principal_frames", "relative_gap", "axes_rotations", "feature_signed
 #: nearly equal pair (tuned on ModelNet10 test shapes, not on the reported ModelNet40 subset).
 MIN_GAP = 0.02
 
-#: Point-to-plane steps of :func:`polish` in :func:`verify` (on ModelNet10 resampled pairs at 180°,
+#: Point-to-plane steps of :func:`polish` in :func:`verify` (its prototype, on ModelNet10 resampled pairs at 180°,
 #: 120 test shapes: mean error 31.6° unpolished, 14.6° after 3 steps, 9.0° after 5, 10.3° after 10).
 POLISH_STEPS = 5
 
