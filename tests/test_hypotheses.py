@@ -156,8 +156,8 @@ def test_align_is_checked():
 
 
 def test_refine_icp_refines_every_polished_pose_and_compares_again(monkeypatch):
-    """``refine="icp"``: one ICP call on every point for the stack of polished poses; the one that
-    fits best afterwards is returned (the global estimate: that hypothesis before any refinement)."""
+    """``refine="icp"``: one ICP call on every point for the stack of polished poses; of the polished
+    and the refined poses the best fit is returned (the global estimate: its hypothesis unrefined)."""
     from equivreg import refine
 
     runs = []
@@ -176,11 +176,12 @@ def test_refine_icp_refines_every_polished_pose_and_compares_again(monkeypatch):
     assert len(runs) == 1 and runs[0][0].shape == (5, 4, 4) and res.diagnostics["refine"] == "icp"
     starts, refined = runs[0]
     assert any(np.allclose(T[:3, :3], fast.rotation) and np.allclose(T[:3, 3], fast.translation) for T in starts)
+    poses = np.r_[starts, refined]  # polished and refined poses compete
     normals = (estimate_normals(src), estimate_normals(tgt))
-    fits = [alignment_score(src, tgt, T[:3, :3], T[:3, 3], normals=normals) for T in refined]
-    kept = next(k for k, T in enumerate(refined) if np.allclose(T[:3, :3], res.rotation))
-    assert fits[kept] == pytest.approx(min(fits)) and res.diagnostics["fit"] == pytest.approx(fits[kept])
-    assert res.diagnostics["hypothesis"] == ("features" if kept == 0 else "axes")
+    fits = [alignment_score(src, tgt, T[:3, :3], T[:3, 3], normals=normals) for T in poses]
+    kept = next(k for k, T in enumerate(poses) if np.allclose(T[:3, :3], res.rotation) and np.allclose(T[:3, 3], res.translation))
+    assert fits[kept] <= min(fits) / 0.97 and res.diagnostics["fit"] == pytest.approx(fits[kept])  # best, up to the tie rule
+    assert res.diagnostics["hypothesis"] == ("features" if kept % 5 == 0 else "axes")
     assert _err(res.rotation, R) < 0.5 and np.abs(res.translation - [0.5, -0.2, 0.1]).max() < 0.02
     assert max(fits) > 2 * min(fits)  # the other sign choices converged elsewhere
 

@@ -84,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="estimate the rotation (and translation) aligning SOURCE onto TARGET",
         description="Estimate R and t with target ≈ R·source + t. Clouds: PLY, PCD, XYZ/TXT/CSV, NPY/NPZ; "
         "meshes (OFF, OBJ, STL, GLB, PLY with faces) are sampled on their surface. The rotation is "
-        "global: its accuracy does not depend on the initial angle. t comes from the polish of the kept "
+        "global: its accuracy does not depend on the initial angle. t comes from the refinement of the kept "
         "pose (--refine fast, icp) or aligns the centroids (--refine none; exact for fully overlapping clouds).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="JSON keys: source, target, rotation (3x3, row-major, target ≈ R·source), translation, "
@@ -104,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     reg.add_argument("--refine", choices=("fast", "icp", "none"), default="fast",
                      help="fast (default): a few point-to-plane ICP steps for every hypothesis on the encoded "
                      "subsamples before they are compared; icp: then Open3D ICP on every point from every polished pose, "
-                     "compared again (sharper, about twice as slow); none: the closed-form hypotheses as they are")
+                     "polished and refined poses compared together (slower; better on noisy copies, not on resampled shapes); none: the closed-form hypotheses as they are")
     _add_model_options(reg)
 
     prep = sub.add_parser(

@@ -13,7 +13,8 @@ the signs of its axes (four proper rotations) and only where the variances diffe
 * :func:`polish` — a few point-to-plane ICP steps for every hypothesis at once, so that a nearly
   right hypothesis (the axes of a shape whose variances are close are off by 10–25°) is scored at
   its converged fit, not beside a flip that happens to fit better unrefined;
-* :func:`verify` — the whole check: (polish,) score, keep the best, say how unique it is.
+* :func:`verify` — the whole check: (polish,) then :func:`rank`: score, keep the best, say how
+  unique it is.
 
 Every function works in float64 numpy; points are rows, ``target ≈ source @ R.T``.
 """
@@ -205,7 +206,7 @@ def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *,
 
 @dataclass(frozen=True)
 class Verified:
-    """The outcome of :func:`verify`: every (possibly polished) pose, the kept one and how unique it is."""
+    """The outcome of :func:`verify` / :func:`rank`: every (possibly polished) pose, the kept one and how unique it is."""
 
     rotations: np.ndarray  # [K, 3, 3]
     translations: np.ndarray  # [K, 3]

@@ -198,7 +198,8 @@ def register_many(
             :data:`~equivreg.hypotheses.POLISH_STEPS` point-to-plane ICP steps on the encoded
             subsamples before they are compared (:func:`~equivreg.hypotheses.polish`), so a nearly
             right hypothesis is judged at its converged fit; ``"icp"``: then Open3D point-to-plane ICP
-            on every point from every polished pose, compared again (sharper, about twice as slow); ``"none"`` (or ``None``): the
+            on every point from every polished pose, and the polished and refined poses compared
+            together (slower; on the results page better on noise, not on resampled shapes); ``"none"`` (or ``None``): the
             hypotheses as formed, compared by point distances with the centroids aligned (no
             iteration at all). Refined results keep the hypothesis before refinement as
             ``diagnostics["global_rotation"]`` / ``["global_translation"]``.
@@ -336,17 +337,21 @@ def register_many(
             starts = np.tile(np.eye(4), (len(cands), 1, 1))  # [K, 4, 4]
             starts[:, :3, :3], starts[:, :3, 3] = verified.rotations, verified.translations
             refined = refine_icp(src_pts, tgt_pts, starts)  # one preparation of the clouds for all of them
-            verified = hypotheses.rank(samples[a], samples[b], refined[:, :3, :3], refined[:, :3, 3],
+            # polished and refined poses compete: ICP on every point cannot make the kept fit worse
+            verified = hypotheses.rank(samples[a], samples[b], np.r_[verified.rotations, refined[:, :3, :3]],
+                                       np.r_[verified.translations, refined[:, :3, 3]],
                                        normals=(estimate_normals(samples[a]), estimate_normals(samples[b])))
-            best = verified.best
+            best = verified.best % len(cands)  # the hypothesis it came from
+            R, t = verified.rotations[verified.best].copy(), verified.translations[verified.best].copy()
         if refine == "none":
             R = cands[best]
             t = c_tgt - R @ c_src
         else:  # the global estimate is the kept hypothesis before its refinement
             diagnostics |= {"global_rotation": cands[best].tolist(), "global_translation": (c_tgt - cands[best] @ c_src).tolist()}
-            R, t = verified.rotations[best].copy(), verified.translations[best].copy()
+            if refine == "fast":
+                R, t = verified.rotations[best].copy(), verified.translations[best].copy()
         runner = verified.runner_up
-        diagnostics |= {"hypothesis": names[best], "fit": verified.scores[best],
+        diagnostics |= {"hypothesis": names[best], "fit": verified.scores[verified.best],
                         "runner_up": None if runner is None else {"fit_ratio": runner[0], "angle_deg": runner[1]}}
         resid = float((q_tgt[i] - q_src[i] @ torch.from_numpy(R).T).norm() / q_tgt[i].norm().clamp_min(1e-300))
         results.append(
@@ -367,7 +372,7 @@ def register_many(
 
 
 def register(source: CloudLike, target: CloudLike, **kwargs: Any) -> RegistrationResult:
-    """Estimate the rotation (and centroid translation) that aligns ``source`` onto ``target``.
+    """Estimate the rotation (and translation) that aligns ``source`` onto ``target``.
 
     ``target ≈ source @ result.rotation.T + result.translation``. Keyword arguments are those of
     :func:`register_many`.
