@@ -71,7 +71,7 @@ def main() -> None:
     warnings.simplefilter("ignore")
     rows = [run(s, args.dataset, args.limit or None) for s in ("modelnet-noise", "modelnet-density", "modelnet-resample")]
     print(f"{rows[0]['dataset']}; max angle 180°; register's defaults, shipped default weights\n")
-    print("| suite | mean° | median° | > 10° | flagged (of them > 10°) | mean° unflagged | undecidable > 10° | their share of the mean° | mean° without them | undecidable classes |")
+    print("| suite | mean° | median° | > 10° | flagged (of them > 10°) | mean° unflagged | undecidable > 10° | their share of the mean° | mean° with them at 0 | undecidable classes |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['suite']} | {r['mean_deg']:.2f} | {r['median_deg']:.2f} | {r['wrong']}/{r['pairs']} | {r['flagged']} ({r['wrong_flagged']}) | "
