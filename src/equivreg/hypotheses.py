@@ -21,15 +21,19 @@ Every function works in float64 numpy; points are rows, ``target ≈ source @ R.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import dataclasses
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from .geometry import rotation_error_deg
+
 __all__ = ["principal_frames", "relative_gap", "axes_rotations", "feature_signed_axes", "alignment_score", "select",
-           "polish", "verify", "rank", "Verified", "MIN_GAP", "POLISH_STEPS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO"]
+           "polish", "verify", "rank", "Verified", "Refiner", "MIN_GAP", "POLISH_STEPS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO"]
 
 #: Smallest relative gap between successive variances for which principal axes are trusted: below it
 #: the sampling noise of 1024 points (≈ 1/√N of the variance) turns the axes within the plane of the
@@ -211,7 +215,8 @@ class Verified:
     rotations: np.ndarray  # [K, 3, 3]
     translations: np.ndarray  # [K, 3]
     scores: list[float]  # per pose: alignment_score (point-to-plane when polished)
-    best: int
+    best: int  # the kept pose
+    hypothesis: int  # the input rotation it came from
     #: ``(fit ratio, angle)`` of the best-fitting pose at least :data:`DISTINCT_DEG` from the kept
     #: one: ratio = kept fit / its fit, in ``(0, 1]`` (up to ``1 / TIE_RATIO`` when point
     #: distances broke a tie); near 1 means another pose fits as well (a symmetric shape: the
@@ -219,19 +224,21 @@ class Verified:
     runner_up: tuple[float, float] | None
 
 
-def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(a.T @ b) - 1.0) / 2.0, -1.0, 1.0))))
+#: A further refinement of poses: ``[K, 4, 4]`` (``target ≈ T·source``) to ``[K, 4, 4]``.
+Refiner = Callable[[np.ndarray], np.ndarray]
 
 
 def verify(source: np.ndarray, target: np.ndarray, rotations: Sequence[np.ndarray], *, steps: int = POLISH_STEPS,
-           max_points: int = 4096) -> Verified:
+           max_points: int = 4096, refine: Refiner | None = None) -> Verified:
     """Check the hypotheses ``rotations`` (centroids aligned) on two clouds and keep the best.
 
     With ``steps > 0`` every hypothesis is first refined by :func:`polish` and scored by
     point-to-plane distances (normals: :func:`equivreg.refine.estimate_normals`), point distances
     breaking ties (:data:`TIE_RATIO`); with ``steps=0`` the hypotheses are scored as they are, by
-    point distances. Clouds larger than ``max_points`` are
-    used at every ``⌈N / max_points⌉``-th point (see :func:`select`).
+    point distances. ``refine`` (with ``steps > 0``; e.g. ICP on every point) refines the polished
+    poses further, and the polished and refined poses are ranked together, so it cannot make the
+    kept fit worse. Clouds larger than ``max_points`` are used at every ``⌈N / max_points⌉``-th
+    point (see :func:`select`).
 
     >>> rng = np.random.default_rng(0); src = rng.normal(size=(300, 3)) * [3, 2, 1]
     >>> R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
@@ -240,16 +247,25 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: Sequence[np.ndarra
     (1, True, True)
     """
     rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
+    count = len(rotations)
     src, tgt = _strided(source, len(source), max_points), _strided(target, len(target), max_points)
     if steps > 0:
         from .refine import estimate_normals
 
         normals = (estimate_normals(src), estimate_normals(tgt))
         rotations, translations = polish(src, tgt, rotations, target_normals=normals[1], steps=steps)
+        if refine is not None:
+            poses = np.tile(np.eye(4), (count, 1, 1))  # [K, 4, 4]
+            poses[:, :3, :3], poses[:, :3, 3] = rotations, translations
+            refined = refine(poses)
+            rotations, translations = np.r_[rotations, refined[:, :3, :3]], np.r_[translations, refined[:, :3, 3]]
+    elif refine is not None:
+        raise ValueError("refine needs polished poses (steps > 0)")
     else:
         normals = None
         translations = target.mean(axis=0) - np.einsum("kij,j->ki", rotations, source.mean(axis=0))
-    return rank(src, tgt, rotations, translations, normals=normals, max_points=max_points)
+    ranked = rank(src, tgt, rotations, translations, normals=normals, max_points=max_points)
+    return dataclasses.replace(ranked, hypothesis=ranked.best % count)
 
 
 def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray, *,
@@ -264,6 +280,6 @@ def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translat
     if normals is not None and len(tied) > 1:  # surfaces cannot tell these apart; the samples may
         _, point_scores = select(source, target, list(rotations[tied]), list(translations[tied]), max_points=max_points)
         best = tied[int(np.argmin(point_scores))]
-    others = [((scores[best] + floor) / (s + floor), _angle_deg(rotations[best], R)) for s, R in zip(scores, rotations)]
-    others = [o for o in others if o[1] >= DISTINCT_DEG]
-    return Verified(rotations, translations, scores, best, max(others) if others else None)
+    angles = rotation_error_deg(torch.from_numpy(rotations), torch.from_numpy(rotations[best]).expand(len(rotations), 3, 3)).tolist()
+    others = [((scores[best] + floor) / (s + floor), angle) for s, angle in zip(scores, angles) if angle >= DISTINCT_DEG]
+    return Verified(rotations, translations, scores, best, best, max(others) if others else None)

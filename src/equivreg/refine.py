@@ -13,9 +13,12 @@ def point_spacing(points: np.ndarray, sample: int = 2048, seed: int = 0) -> floa
     the scale that ICP thresholds and feature radii are set from, so they fit clouds of any size."""
     rng = np.random.default_rng(seed)
     sub = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
-    d, _ = cKDTree(points).query(sub, k=min(8, len(points)))  # [S, 8]: a few, past duplicates of the point
-    d = np.where(d > 0, d, np.inf).min(axis=1)  # duplicated points would make it 0 (and every normal a constant axis)
-    d = d[np.isfinite(d)]
+    tree = cKDTree(points)
+    d = tree.query(sub, k=min(2, len(points)))[0][:, -1]
+    if (d == 0).any():  # duplicated points would make it 0 (and every normal a constant axis): look past them
+        near = tree.query(sub, k=min(8, len(points)))[0]
+        d = np.where(near > 0, near, np.inf).min(axis=1)
+        d = d[np.isfinite(d)]
     return float(np.median(d)) if len(d) else 0.0
 
 

@@ -303,6 +303,8 @@ def register_many(
     frames = {inp: hypotheses.principal_frames(pts) for inp, pts in enumerate(inputs)} if align != "features" else {}
 
     steps = 0 if refine == "none" else hypotheses.POLISH_STEPS
+    if refine == "icp":
+        from .refine import refine_icp
 
     def choose(i: int) -> tuple[list[np.ndarray], list[str], hypotheses.Verified]:
         """Pair ``i``'s global hypotheses, their names and their verification."""
@@ -316,7 +318,11 @@ def register_many(
             else:
                 cands += list(hypotheses.axes_rotations(axes_s, axes_t))
                 names += ["axes"] * 4
-        return cands, names, hypotheses.verify(samples[a], samples[b], cands, steps=steps)
+
+        def icp(poses: np.ndarray) -> np.ndarray:  # every polished pose, on every point (the clouds prepared once)
+            return refine_icp(inputs[slot_input[a]], inputs[slot_input[b]], poses)
+
+        return cands, names, hypotheses.verify(samples[a], samples[b], cands, steps=steps, refine=icp if refine == "icp" else None)
 
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
     with ThreadPoolExecutor(max_workers=max(1, min(torch.get_num_threads(), len(pair_slots)))) as pool:
@@ -325,31 +331,18 @@ def register_many(
     for i, (a, b) in enumerate(pair_slots):
         src_pts, tgt_pts = inputs[slot_input[a]], inputs[slot_input[b]]
         cands, names, verified = chosen[i]
-        best = verified.best
+        best = verified.hypothesis
         c_src, c_tgt = src_pts.mean(axis=0), tgt_pts.mean(axis=0)  # of every point: the translation's best estimate
         s = alignment.singular_values[i].numpy()
         confidence = float((s[1] + s[2]) / (2.0 * s[0])) if s[0] > 0 else 0.0
         diagnostics = {"model": model.name, "points": [len(clouds[a][0]), len(clouds[b][0])], "votes": [len(clouds[a]), len(clouds[b])],
                        "align": align, "refine": refine}
-        if refine == "icp":  # every polished pose refined on every point, then compared again
-            from .refine import estimate_normals, refine_icp
-
-            starts = np.tile(np.eye(4), (len(cands), 1, 1))  # [K, 4, 4]
-            starts[:, :3, :3], starts[:, :3, 3] = verified.rotations, verified.translations
-            refined = refine_icp(src_pts, tgt_pts, starts)  # one preparation of the clouds for all of them
-            # polished and refined poses compete: ICP on every point cannot make the kept fit worse
-            verified = hypotheses.rank(samples[a], samples[b], np.r_[verified.rotations, refined[:, :3, :3]],
-                                       np.r_[verified.translations, refined[:, :3, 3]],
-                                       normals=(estimate_normals(samples[a]), estimate_normals(samples[b])))
-            best = verified.best % len(cands)  # the hypothesis it came from
-            R, t = verified.rotations[verified.best].copy(), verified.translations[verified.best].copy()
         if refine == "none":
             R = cands[best]
             t = c_tgt - R @ c_src
         else:  # the global estimate is the kept hypothesis before its refinement
             diagnostics |= {"global_rotation": cands[best].tolist(), "global_translation": (c_tgt - cands[best] @ c_src).tolist()}
-            if refine == "fast":
-                R, t = verified.rotations[best].copy(), verified.translations[best].copy()
+            R, t = verified.rotations[verified.best].copy(), verified.translations[verified.best].copy()
         runner = verified.runner_up
         diagnostics |= {"hypothesis": names[best], "fit": verified.scores[verified.best],
                         "runner_up": None if runner is None else {"fit_ratio": runner[0], "angle_deg": runner[1]}}
