@@ -31,11 +31,12 @@ from equivreg.evaluate.metrics import rotation_errors
 from equivreg.registration import register_many
 
 
-POINTS = 1024  # register's default, both clouds at one density as it does
+POINTS = 1024  # register's default
 
 
-def _encoded(points: np.ndarray, n: int) -> np.ndarray:
-    return farthest_point_sample(points, n) if len(points) > n else points
+def _verified_on(points: np.ndarray) -> np.ndarray:
+    """The points ``register`` verifies a cloud on (its default FPS, up to ``POINTS`` per cloud)."""
+    return farthest_point_sample(points, POINTS) if len(points) > POINTS else points
 
 
 def run(suite: str, dataset: str, limit: int | None) -> dict:
@@ -48,8 +49,7 @@ def run(suite: str, dataset: str, limit: int | None) -> dict:
     for i, (res, case) in enumerate(zip(results, cases)):
         if err[i] <= 10.0:
             continue
-        n = min(POINTS, len(case.pair.source), len(case.pair.target))
-        src, tgt = _encoded(case.pair.source, n), _encoded(case.pair.target, n)
+        src, tgt = _verified_on(case.pair.source), _verified_on(case.pair.target)
         undecidable[i] = hypotheses.verify(src, tgt, [res.rotation, case.pair.rotation]).best == 0
     wrong = err > 10.0
     return {

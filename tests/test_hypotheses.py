@@ -6,9 +6,12 @@ from equivreg import InputError, register
 from equivreg.geometry import random_rotation, rotation_error_deg
 from equivreg.hypotheses import (
     MIN_GAP,
+    SPIN_GAP,
+    SPINS,
     alignment_score,
     axes_rotations,
     feature_signed_axes,
+    frame_rotations,
     polish,
     principal_frames,
     relative_gap,
@@ -46,6 +49,39 @@ def test_one_of_the_four_axis_rotations_is_exact():
     assert np.allclose(np.linalg.det(cands), 1.0) and np.allclose(cands @ cands.transpose(0, 2, 1), np.eye(3), atol=1e-12)
     errs = sorted(_err(C, R) for C in cands)
     assert errs[0] < 1e-8 and errs[1] > 90.0  # exactly one is right; the others flip two axes (180° off)
+
+
+def test_frame_rotations_are_the_four_sign_choices_where_the_variances_differ():
+    P = asymmetric_cloud(500, seed=2)
+    (vs, As), (vt, At) = principal_frames(P), principal_frames(P @ _rotation(3).T)
+    assert relative_gap(vs) > SPIN_GAP and np.allclose(frame_rotations(vs, As, vt, At), axes_rotations(As, At))
+
+
+def _round_surface(n: int, seed: int) -> np.ndarray:
+    """Samples of one surface without symmetry whose two smaller variances are equal (a linear map of
+    its cross-sections makes them so): the axes in that plane are set by the sampling."""
+    def sample(m, rng):
+        z, phi = rng.uniform(-1.0, 1.0, m), rng.uniform(0.0, 2 * np.pi, m)
+        r = 0.5 + 0.15 * z + 0.08 * np.cos(phi) + 0.06 * np.sin(2 * phi)
+        return np.c_[r * np.cos(phi), r * np.sin(phi), 1.5 * z]
+
+    w, v = np.linalg.eigh(np.cov(sample(200_000, np.random.default_rng(0))[:, :2].T))
+    P = sample(n, np.random.default_rng(seed))
+    P[:, :2] = P[:, :2] @ (v @ np.diag(np.sqrt(w.mean() / w)) @ v.T)
+    return P
+
+
+def test_frame_spins_find_what_the_four_sign_choices_miss():
+    """Two samplings of a shape with two nearly equal variances: their axes in that plane disagree
+    (by far more than polishing recovers), the spun frames do not."""
+    R = _rotation(2)
+    src, tgt = _round_surface(1024, 5), _round_surface(1024, 6) @ R.T
+    (vs, As), (vt, At) = principal_frames(src), principal_frames(tgt)
+    spun = frame_rotations(vs, As, vt, At)
+    assert spun.shape == (2 * SPINS, 3, 3) and np.allclose(np.linalg.det(spun), 1.0)
+    assert all(np.abs(spun - C).max(axis=(1, 2)).min() < 1e-12 for C in axes_rotations(As, At))  # the four among them
+    four, spins = verify(src, tgt, axes_rotations(As, At)), verify(src, tgt, spun)
+    assert _err(four.rotations[four.best], R) > 30.0 and _err(spins.rotations[spins.best], R) < 1.0
 
 
 def test_features_choose_the_signs():

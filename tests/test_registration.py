@@ -176,3 +176,24 @@ def test_match_points_samples_both_clouds_to_one_count():
     assert err_deg(matched[1].rotation, R) < 1e-6  # rotated copies stay exact
     plain = register(P, sparse, model=TINY, points=512, match_points=False)
     assert plain.diagnostics["points"] == [512, 300]
+
+
+def test_verification_sees_the_denser_cloud_at_its_own_count(monkeypatch):
+    """The encoder sees both clouds at the sparser one's count; the verification of the hypotheses
+    sees each at up to ``points`` points (the denser keeps its resolution)."""
+    from equivreg import hypotheses
+
+    sizes, verify = [], hypotheses.verify
+
+    def spy(source, target, rotations, **kwargs):
+        sizes.append((len(source), len(target)))
+        return verify(source, target, rotations, **kwargs)
+
+    monkeypatch.setattr(hypotheses, "verify", spy)
+    P = procedural_points("box-stack", seed=4, n=1024)
+    Q, R, _ = rotated_copy(P, 120, seed=5)
+    sparse = Q[np.random.default_rng(0).permutation(len(Q))[:300]]
+    results = register_many([(P, sparse), (P, Q)], model=TINY, points=512)
+    assert [r.diagnostics["points"] for r in results] == [[300, 300], [512, 512]]
+    assert sizes == [(512, 300), (512, 512)]
+    assert err_deg(results[1].rotation, R) < 1e-6 and err_deg(results[0].rotation, R) < 2.0

@@ -7,6 +7,8 @@ the signs of its axes (four proper rotations) and only where the variances diffe
 
 * :func:`principal_frames` — the axes (columns, descending variance, ``det = +1``) and variances;
 * :func:`axes_rotations` — the four rotations that map the source's axes onto the target's;
+* :func:`frame_rotations` — those, or, where two variances are close (the axes in their plane are
+  then set by the sampling), the frame spun about its third axis (:data:`SPINS` steps, flipped too);
 * :func:`feature_signed_axes` — the one of them that best agrees with the features (closed form);
 * :func:`alignment_score` / :func:`select` — the trimmed mean nearest-neighbour distance after
   each hypothesis, and the best one (invariant scores, so the choice stays equivariant);
@@ -32,13 +34,24 @@ from scipy.spatial.transform import Rotation
 
 from .geometry import rotation_error_deg
 
-__all__ = ["principal_frames", "relative_gap", "axes_rotations", "feature_signed_axes", "alignment_score", "select",
-           "polish", "verify", "rank", "Verified", "Refiner", "MIN_GAP", "POLISH_STEPS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO"]
+__all__ = ["principal_frames", "relative_gap", "axes_rotations", "frame_rotations", "feature_signed_axes", "alignment_score", "select",
+           "polish", "verify", "rank", "Verified", "Refiner", "MIN_GAP", "SPIN_GAP", "SPINS", "POLISH_STEPS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO"]
 
 #: Smallest relative gap between successive variances for which principal axes are trusted: below it
 #: the sampling noise of 1024 points (≈ 1/√N of the variance) turns the axes within the plane of the
 #: nearly equal pair (tuned on ModelNet10 test shapes, not on the reported ModelNet40 subset).
 MIN_GAP = 0.02
+
+#: :func:`frame_rotations`: below this relative gap between two successive variances (in either cloud),
+#: the frame is spun about the third axis in :data:`SPINS` steps of 30° (polishing recovers the
+#: rest) instead of trusting the pair's axes. With ``register``'s defaults, together with verifying
+#: the denser cloud of a pair at its own count, on ModelNet10 test shapes (``equivreg benchmark
+#: modelnet-density --dataset modelnet10 --limit 120 --methods equivreg``, the mean of its seven
+#: columns, 833 pairs): densities 17.4° → 16.5°, resampling 16.6° → 14.4°, noise 0.84° → 0.49°. On
+#: the ModelNet40 subset's 126 shapes outside the reported 30 (at 180°, a script outside the repo)
+#: resampling 24.9° → 20.3°, densities 23.0° → 21.4°; 8 or 16 steps did no better there.
+SPIN_GAP = 0.2
+SPINS = 12
 
 #: Point-to-plane steps of :func:`polish` in :func:`verify` (its prototype, on ModelNet10 resampled pairs at 180°,
 #: 120 test shapes: mean error 31.6° unpolished, 14.6° after 3 steps, 9.0° after 5, 10.3° after 10).
@@ -86,12 +99,41 @@ def principal_frames(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def relative_gap(vals: np.ndarray) -> float:
     """The smaller relative gap between successive variances ``(λ1−λ2)/λ1``, ``(λ2−λ3)/λ2``."""
-    return float(min((vals[0] - vals[1]) / max(vals[0], 1e-300), (vals[1] - vals[2]) / max(vals[1], 1e-300)))
+    return float(min(_gaps(vals)))
+
+
+def _gaps(vals: np.ndarray) -> tuple[float, float]:
+    """The relative gaps ``(λ1−λ2)/λ1`` and ``(λ2−λ3)/λ2`` of descending variances ``[3]``."""
+    return (vals[0] - vals[1]) / max(vals[0], 1e-300), (vals[1] - vals[2]) / max(vals[1], 1e-300)
 
 
 def axes_rotations(axes_source: np.ndarray, axes_target: np.ndarray) -> np.ndarray:
     """The four rotations ``[4, 3, 3]`` mapping the source's principal axes onto the target's, up to sign."""
     return np.einsum("ij,kj,lj->kil", axes_target, _SIGNS, axes_source)
+
+
+def frame_rotations(vals_source: np.ndarray, axes_source: np.ndarray, vals_target: np.ndarray, axes_target: np.ndarray, *,
+                    spin_gap: float = SPIN_GAP, spins: int = SPINS) -> np.ndarray:
+    """The rotations ``[K, 3, 3]`` that map the source's principal frame onto the target's.
+
+    The four sign choices of :func:`axes_rotations`, unless a successive pair of variances is
+    within ``spin_gap`` (relative, in either cloud): the axes of that pair are then unreliable, and
+    the frame is turned about the third axis in ``spins`` equal steps, each also flipped about a
+    second axis (``2 · spins`` rotations, the four sign choices among them for even ``spins``).
+
+    >>> P = np.random.default_rng(0).normal(size=(500, 3)) * [3.0, 1.0, 1.01]  # two close variances
+    >>> (vs, As), (vt, At) = principal_frames(P), principal_frames(P[:, [1, 0, 2]])
+    >>> frame_rotations(vs, As, vt, At).shape, frame_rotations(vs, As, vt, At, spin_gap=0.0).shape
+    ((24, 3, 3), (4, 3, 3))
+    """
+    gaps = np.minimum(_gaps(vals_source), _gaps(vals_target))  # per successive pair, the closer of the clouds
+    if min(gaps) >= spin_gap:
+        return axes_rotations(axes_source, axes_target)
+    axis = 2 if gaps[0] < gaps[1] else 0  # the distinct one: the nearly equal pair spans the other two
+    turns = Rotation.from_rotvec(np.outer(np.arange(spins) * (2 * np.pi / spins), np.eye(3)[axis])).as_matrix()  # [S, 3, 3]
+    flip = np.diag(np.where(np.arange(3) == (axis + 1) % 3, 1.0, -1.0))  # 180° about the next axis
+    frames = np.concatenate([turns, turns @ flip])  # [2S, 3, 3], in principal coordinates
+    return np.einsum("ij,kjl,ml->kim", axes_target, frames, axes_source)
 
 
 def feature_signed_axes(q_source: np.ndarray, q_target: np.ndarray, axes_source: np.ndarray, axes_target: np.ndarray) -> np.ndarray:

@@ -190,14 +190,16 @@ def register_many(
             paper's closed form, Kabsch on the encoder's features ``Q``. ``"axes"``: the clouds'
             principal axes, their signs chosen by ``Q`` (closed form; ``"features"`` where two
             variances of either cloud are within :data:`~equivreg.hypotheses.MIN_GAP`). ``"verify"``
-            (default): the ``"features"`` rotation and the four sign choices of the principal axes,
-            the one that fits best (:func:`~equivreg.hypotheses.verify`) wins — robust on shapes
+            (default): the ``"features"`` rotation and the rotations between the principal frames
+            (:func:`~equivreg.hypotheses.frame_rotations`: the four sign choices of the axes, or the
+            frame spun about its third axis where two variances are close), the one that fits best
+            (:func:`~equivreg.hypotheses.verify`) wins — robust on shapes
             (where the axes are sharper than the features) and on partial scans (where the features
             are). All three are equivariant and global: the error does not depend on the start.
         refine: ``"fast"`` (default): every hypothesis gets
-            :data:`~equivreg.hypotheses.POLISH_STEPS` point-to-plane ICP steps on the encoded
-            subsamples before they are compared (:func:`~equivreg.hypotheses.polish`), so a nearly
-            right hypothesis is judged at its converged fit; ``"icp"``: then Open3D point-to-plane ICP
+            :data:`~equivreg.hypotheses.POLISH_STEPS` point-to-plane ICP steps on each cloud at up
+            to ``points`` points (not cut to the pair's matched count) before they are compared
+            (:func:`~equivreg.hypotheses.polish`), so a nearly right hypothesis is judged at its converged fit; ``"icp"``: then Open3D point-to-plane ICP
             on every point from every polished pose, and the polished and refined poses compared
             together (slower; on the results page better on noise, not on resampled shapes); ``"none"`` (or ``None``): the
             hypotheses as formed, compared by point distances with the centroids aligned (no
@@ -205,7 +207,7 @@ def register_many(
             ``diagnostics["global_rotation"]`` / ``["global_translation"]``.
 
     Diagnostics: ``hypothesis`` (``"features"`` or ``"axes"``: which was kept), ``fit`` (its
-    :func:`~equivreg.hypotheses.alignment_score` on the compared subsamples, input units:
+    :func:`~equivreg.hypotheses.alignment_score` on the compared points, input units:
     point-to-plane when refined, point distances otherwise), ``runner_up`` (``{"fit_ratio",
     "angle_deg"}`` of the best pose at least :data:`~equivreg.hypotheses.DISTINCT_DEG` away, or
     ``None``: a ratio near 1 means another pose fits as well — a symmetric shape).
@@ -253,7 +255,7 @@ def register_many(
     # Each (input, point count) is sampled and encoded once, so registering many scans against one
     # model cloud costs one encoding of it.
     clouds: list[list[np.ndarray]] = []  # per (input, count): its normalised subsamples (one per vote)
-    samples: list[np.ndarray] = []  # per (input, count): the first subsample, unnormalised (for verification)
+    samples: list[np.ndarray] = []  # per (input, count): the first subsample, unnormalised
     slot_input: list[int] = []  # the input each slot samples
     slots: dict[tuple[int, int | None], int] = {}
     pair_slots: list[tuple[int, int]] = []
@@ -277,6 +279,14 @@ def register_many(
         pair_slots.append((ends[0], ends[1]))
     if not clouds:
         return []
+    # Hypotheses are verified on each cloud at up to `points` points, not at the pair's matched count:
+    # the denser cloud keeps its resolution (ModelNet10 test shapes, 1024 vs 512 points at 180°, 119 pairs:
+    # 15.7° → 12.7° mean against verifying on 512 vs 512, both with hypotheses.frame_rotations).
+    verified_on: dict[int, np.ndarray] = {}
+    for inp in dict.fromkeys(slot_input):
+        count = points if points is not None and len(inputs[inp]) > points else None
+        known = slots.get((inp, count))
+        verified_on[inp] = samples[known] if known is not None else _subsample(inputs[inp], count, sampling, rng)
 
     # Encode, one forward per group of equal point counts; a cloud's feature is its votes' mean.
     items = [(slot, sub) for slot, subs in enumerate(clouds) for sub in subs]
@@ -316,13 +326,15 @@ def register_many(
                 if min(hypotheses.relative_gap(vals_s), hypotheses.relative_gap(vals_t)) >= hypotheses.MIN_GAP:
                     cands, names = [hypotheses.feature_signed_axes(q_src[i].numpy(), q_tgt[i].numpy(), axes_s, axes_t)], ["axes"]
             else:
-                cands += list(hypotheses.axes_rotations(axes_s, axes_t))
-                names += ["axes"] * 4
+                frame = list(hypotheses.frame_rotations(vals_s, axes_s, vals_t, axes_t))
+                cands += frame
+                names += ["axes"] * len(frame)
 
         def icp(poses: np.ndarray) -> np.ndarray:  # every polished pose, on every point (the clouds prepared once)
             return refine_icp(inputs[slot_input[a]], inputs[slot_input[b]], poses)
 
-        return cands, names, hypotheses.verify(samples[a], samples[b], cands, steps=steps, refine=icp if refine == "icp" else None)
+        return cands, names, hypotheses.verify(verified_on[slot_input[a]], verified_on[slot_input[b]], cands, steps=steps,
+                                               refine=icp if refine == "icp" else None)
 
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
     with ThreadPoolExecutor(max_workers=max(1, min(torch.get_num_threads(), len(pair_slots)))) as pool:

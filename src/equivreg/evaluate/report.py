@@ -140,8 +140,9 @@ def plot_suite(res: dict[str, Any], path: str | Path) -> None:
 
 #: What the equivreg rows are (the baselines' parameters are in ``equivreg/evaluate/methods.py``).
 METHODS_NOTE = (
-    "`equivreg` is `register`'s default (`--align verify --refine fast`): the learned-feature rotation and the four "
-    "sign choices of the principal axes, each polished by five point-to-plane ICP steps on the 1024 encoded points, "
+    "`equivreg` is `register`'s default (`--align verify --refine fast`): the learned-feature rotation and the rotations "
+    "between the principal frames (four sign choices of the axes, or 24 turns about the third axis where two variances "
+    "are within 20 %), each polished by five point-to-plane ICP steps on up to 1024 points of each cloud, "
     "the best fit kept; `equivreg+icp` refines every polished pose by Open3D point-to-plane ICP on every point and "
     "compares them again; the closed forms, "
     "unrefined: `equivreg(verify)` the same hypotheses compared as they are, `equivreg(features)` the paper's method "
