@@ -12,6 +12,7 @@ from equivreg.hypotheses import (
     axes_rotations,
     feature_signed_axes,
     frame_rotations,
+    search_rotations,
     polish,
     principal_frames,
     relative_gap,
@@ -82,6 +83,31 @@ def test_frame_spins_find_what_the_four_sign_choices_miss():
     assert all(np.abs(spun - C).max(axis=(1, 2)).min() < 1e-12 for C in axes_rotations(As, At))  # the four among them
     four, spins = verify(src, tgt, axes_rotations(As, At)), verify(src, tgt, spun)
     assert _err(four.rotations[four.best], R) > 30.0 and _err(spins.rotations[spins.best], R) < 1.0
+
+
+def test_search_rotations_cover_every_rotation():
+    """128 rotations between the frames; every rotation lies within 46° of one of them (polishing
+    converges from there), whatever the frames."""
+    A = np.linalg.qr(np.random.default_rng(0).normal(size=(3, 3)))[0]
+    A[:, 2] *= np.linalg.det(A)
+    S = search_rotations(A, np.eye(3))
+    assert S.shape == (128, 3, 3) and np.allclose(S @ S.transpose(0, 2, 1), np.eye(3), atol=1e-12) and np.allclose(np.linalg.det(S), 1.0)
+    probes = random_rotation(500, 180.0, generator=torch.Generator().manual_seed(1)).double().numpy()
+    nearest = [min(_err(C, Q) for C in S) for Q in probes]
+    assert max(nearest) < 47.0 and np.median(nearest) < 30.0
+
+
+def test_search_is_equivariant_and_keeps_the_best_fit():
+    """``align="search"``: the verify hypotheses plus the spread; the result rotates with the target
+    (to the resolution of the polish's nearest-neighbour matching: a match that flips between two
+    near-equidistant points moves the pose by ~0.01°)."""
+    src, tgt, R = _noisy_pair(14)
+    S = _rotation(15)
+    res = register(src, tgt, model="init:tiny", align="search")
+    turned = register(src, tgt @ S.T, model="init:tiny", align="search")
+    assert res.diagnostics["align"] == "search" and res.diagnostics["hypothesis"] in ("features", "axes", "search")
+    assert _err(res.rotation, R) < 1.0 and _err(turned.rotation, S @ res.rotation) < 0.05
+    assert res.diagnostics["fit"] <= register(src, tgt, model="init:tiny").diagnostics["fit"] + 1e-12  # a superset
 
 
 def test_features_choose_the_signs():

@@ -62,9 +62,10 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--match-points", action=argparse.BooleanOptionalAction, default=True,
                    help="subsample both clouds of a pair to the smaller one's count, so that the encoder sees "
                    "one density on both sides (default: on)")
-    p.add_argument("--align", choices=("verify", "features", "axes"), default="verify",
+    p.add_argument("--align", choices=("verify", "features", "axes", "search"), default="verify",
                    help="verify (default): the feature rotation and the principal-axes rotations, the one that fits "
-                   "best wins (see --refine); features: the paper's closed form (Kabsch on the learned "
+                   "best wins (see --refine); search: those and 128 more spread over all rotations, for partial "
+                   "scans of scenes (about 8x slower); features: the paper's closed form (Kabsch on the learned "
                    "features); axes: principal axes with signs chosen by the features (features where two variances of a cloud "
                    "are within 2%%)")
 
@@ -88,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
         "pose (--refine fast, icp) or aligns the centroids (--refine none; exact for fully overlapping clouds).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="JSON keys: source, target, rotation (3x3, row-major, target ≈ R·source), translation, "
-        "quaternion (w, x, y, z), confidence, residual, singular_values, seconds, hypothesis (features or axes: "
+        "quaternion (w, x, y, z), confidence, residual, singular_values, seconds, hypothesis (features, axes or search: "
         "which rotation --align kept), fit (its trimmed mean point-to-plane distance, input units; nearest-neighbour "
         "distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least 10 deg "
         "away, or null: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (ratio >= 0.9: "
@@ -102,8 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
     reg.add_argument("--output", metavar="ALIGNED.ply", help="write the source, moved onto the target, as a PLY file")
     reg.add_argument("--json", action="store_true", help="print JSON (one object per pair and line) instead of text")
     reg.add_argument("--refine", choices=("fast", "icp", "none"), default="fast",
-                     help="fast (default): a few point-to-plane ICP steps for every hypothesis on the encoded "
-                     "subsamples before they are compared; icp: then Open3D ICP on every point from every polished pose, "
+                     help="fast (default): a few point-to-plane ICP steps for every hypothesis on up to --points "
+                     "points of each cloud before they are compared; icp: then Open3D ICP on every point from every polished pose, "
                      "polished and refined poses compared together (slower; better on noisy copies, not on resampled shapes); none: the closed-form hypotheses as they are")
     _add_model_options(reg)
 
@@ -156,7 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("suite", help="a suite name, speed, or all")
     bench.add_argument("--methods", help="comma-separated (default: all): equivreg, equivreg+icp, equivreg(verify), equivreg(features), "
                        "equivreg(axes), icp, icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, pca. equivreg is register's default "
-                       "(feature and principal-axes hypotheses, polished and verified), equivreg+icp those refined by ICP on every point; "
+                       "(feature and principal-axes hypotheses, polished and verified), equivreg+icp those refined by ICP on every point, "
+                       "equivreg(search) with 128 more hypotheses spread over all rotations (default on the scan suites and speed); "
                        "unrefined closed forms: equivreg(verify) the same hypotheses, equivreg(features) the paper's method alone, "
                        "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; "
                        "equivreg@WEIGHTS runs with other weights (e.g. equivreg@tiny-7scenes)")

@@ -24,6 +24,7 @@ Every function works in float64 numpy; points are rows, ``target ≈ source @ R.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -34,8 +35,8 @@ from scipy.spatial.transform import Rotation
 
 from .geometry import rotation_error_deg
 
-__all__ = ["principal_frames", "relative_gap", "axes_rotations", "frame_rotations", "feature_signed_axes", "alignment_score", "select",
-           "polish", "verify", "rank", "Verified", "Refiner", "MIN_GAP", "SPIN_GAP", "SPINS", "POLISH_STEPS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO"]
+__all__ = ["principal_frames", "relative_gap", "axes_rotations", "frame_rotations", "search_rotations", "feature_signed_axes", "alignment_score", "select",
+           "polish", "verify", "rank", "Verified", "Refiner", "MIN_GAP", "SPIN_GAP", "SPINS", "SEARCH_BASES", "POLISH_STEPS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO"]
 
 #: Smallest relative gap between successive variances for which principal axes are trusted: below it
 #: the sampling noise of 1024 points (≈ 1/√N of the variance) turns the axes within the plane of the
@@ -52,6 +53,9 @@ MIN_GAP = 0.02
 #: resampling 24.9° → 20.3°, densities 23.0° → 21.4°; 8 or 16 steps did no better there.
 SPIN_GAP = 0.2
 SPINS = 12
+
+#: :func:`search_rotations`: base rotations (each in 16 sign variants: 128 hypotheses).
+SEARCH_BASES = 8
 
 #: Point-to-plane steps of :func:`polish` in :func:`verify` (its prototype, on ModelNet10 resampled pairs at 180°,
 #: 120 test shapes: mean error 31.6° unpolished, 14.6° after 3 steps, 9.0° after 5, 10.3° after 10).
@@ -134,6 +138,46 @@ def frame_rotations(vals_source: np.ndarray, axes_source: np.ndarray, vals_targe
     flip = np.diag(np.where(np.arange(3) == (axis + 1) % 3, 1.0, -1.0))  # 180° about the next axis
     frames = np.concatenate([turns, turns @ flip])  # [2S, 3, 3], in principal coordinates
     return np.einsum("ij,kjl,ml->kim", axes_target, frames, axes_source)
+
+
+def search_rotations(axes_source: np.ndarray, axes_target: np.ndarray, bases: int = SEARCH_BASES) -> np.ndarray:
+    """A spread of ``16 · bases`` rotations ``[K, 3, 3]`` between the principal frames, for a global search.
+
+    In frame coordinates: ``bases`` fixed rotations ``G``, each as ``D₁ G D₂`` for every pair of the
+    four proper sign matrices ``D``; mapped as ``A_t D₁ G D₂ A_sᵀ``. Flipping the sign of two axes of
+    either frame only permutes the set, so the set rotates with the clouds (equivariant) although each
+    axis' sign is arbitrary. The bases are chosen farthest-first from 4000 seeded uniform rotations,
+    so that the set covers all rotations evenly: for 8 bases every rotation lies within 46° of one
+    (median 27°; 8 random bases left gaps of 75°), and polishing converges from there.
+
+    >>> A = np.linalg.qr(np.random.default_rng(0).normal(size=(3, 3)))[0]; A[:, 2] *= np.linalg.det(A)
+    >>> S, F = search_rotations(A, A), search_rotations(A @ np.diag([-1.0, -1, 1]), A)
+    >>> S.shape, bool(np.abs(S[:, None] - F[None]).max(axis=(2, 3)).min(axis=1).max() < 1e-12)  # the same set
+    ((128, 3, 3), True)
+    """
+    return np.einsum("ij,kjl,ml->kim", axes_target, _search_frames(bases), axes_source)
+
+
+def _sign_orbits(g: np.ndarray) -> np.ndarray:
+    """``[B, 3, 3]`` → ``[16B, 3, 3]``: ``D₁ G D₂`` for the four proper sign matrices ``D`` on each side."""
+    signs = np.apply_along_axis(np.diag, 1, _SIGNS)  # [4, 3, 3]
+    return np.einsum("aij,bjk,ckl->abcil", signs, g, signs).reshape(-1, 3, 3)
+
+
+@functools.cache
+def _search_frames(bases: int) -> np.ndarray:
+    """The ``[16 · bases, 3, 3]`` frame-coordinate rotations of :func:`search_rotations` (bases farthest first)."""
+    pool = Rotation.random(4000, random_state=0).as_matrix()  # [P, 3, 3]
+
+    def gap(g: np.ndarray) -> np.ndarray:  # [P]: angle (as 3 − trace) from each pool rotation to the orbits of g
+        return 3.0 - np.einsum("pij,kij->pk", pool, _sign_orbits(g)).max(axis=1)
+
+    chosen = [0]
+    dist = gap(pool[:1])
+    for _ in range(bases - 1):
+        chosen.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, gap(pool[chosen[-1:]]))
+    return _sign_orbits(pool[chosen])
 
 
 def feature_signed_axes(q_source: np.ndarray, q_target: np.ndarray, axes_source: np.ndarray, axes_target: np.ndarray) -> np.ndarray:

@@ -159,7 +159,7 @@ def register_many(
     refine: Literal["fast", "icp", "none"] | None = "fast",
     votes: int = 1,
     match_points: bool = True,
-    align: Literal["verify", "features", "axes"] = "verify",
+    align: Literal["verify", "features", "axes", "search"] = "verify",
 ) -> list[RegistrationResult]:
     """Register many ``(source, target)`` pairs, encoding clouds in batches; results in input order.
 
@@ -195,7 +195,11 @@ def register_many(
             frame spun about its third axis where two variances are close), the one that fits best
             (:func:`~equivreg.hypotheses.verify`) wins — robust on shapes
             (where the axes are sharper than the features) and on partial scans (where the features
-            are). All three are equivariant and global: the error does not depend on the start.
+            are). ``"search"``: ``"verify"``'s hypotheses and 128 more spread over all rotations
+            (:func:`~equivreg.hypotheses.search_rotations`), for partial scans of scenes where neither
+            the features nor the principal axes come near the truth (100 3DMatch fragment pairs at
+            180°: mean 62° → 44°, median 22° → 12°; about 8× slower). All are equivariant and global: the error
+            does not depend on the start.
         refine: ``"fast"`` (default): every hypothesis gets
             :data:`~equivreg.hypotheses.POLISH_STEPS` point-to-plane ICP steps on each cloud at up
             to ``points`` points (not cut to the pair's matched count) before they are compared
@@ -206,7 +210,7 @@ def register_many(
             iteration at all). Refined results keep the hypothesis before refinement as
             ``diagnostics["global_rotation"]`` / ``["global_translation"]``.
 
-    Diagnostics: ``hypothesis`` (``"features"`` or ``"axes"``: which was kept), ``fit`` (its
+    Diagnostics: ``hypothesis`` (``"features"``, ``"axes"`` or ``"search"``: which was kept), ``fit`` (its
     :func:`~equivreg.hypotheses.alignment_score` on the compared points, input units:
     point-to-plane when refined, point distances otherwise), ``runner_up`` (``{"fit_ratio",
     "angle_deg"}`` of the best pose at least :data:`~equivreg.hypotheses.DISTINCT_DEG` away, or
@@ -218,8 +222,8 @@ def register_many(
         raise InputError(f"points must be positive, got {points}")
     if votes < 1:
         raise InputError(f"votes must be >= 1, got {votes}")
-    if align not in ("verify", "features", "axes"):
-        raise InputError(f"align must be 'verify', 'features' or 'axes', got {align!r}")
+    if align not in ("verify", "features", "axes", "search"):
+        raise InputError(f"align must be 'verify', 'features', 'axes' or 'search', got {align!r}")
     refine = "none" if refine is None else refine
     if refine not in ("fast", "icp", "none"):
         raise InputError(f"refine must be 'fast', 'icp' or 'none', got {refine!r}")
@@ -329,6 +333,10 @@ def register_many(
                 frame = list(hypotheses.frame_rotations(vals_s, axes_s, vals_t, axes_t))
                 cands += frame
                 names += ["axes"] * len(frame)
+                if align == "search":
+                    spread = list(hypotheses.search_rotations(axes_s, axes_t))
+                    cands += spread
+                    names += ["search"] * len(spread)
 
         def icp(poses: np.ndarray) -> np.ndarray:  # every polished pose, on every point (the clouds prepared once)
             return refine_icp(inputs[slot_input[a]], inputs[slot_input[b]], poses)

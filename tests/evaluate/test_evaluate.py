@@ -149,10 +149,10 @@ def test_method_specs_with_their_own_weights(monkeypatch):
     assert benchmark._method_opts("equivreg", "init:small", 0)[1]["model"].name == "init:small"
     with pytest.raises(InputError, match="only equivreg"):
         benchmark._method_opts("icp@init:tiny", None, 0)
-    # scan suites add the 7-Scenes fine-tuned weights when they ship beside the chosen ones
+    # scan suites add the global search, and the 7-Scenes fine-tuned weights when they ship beside the chosen ones
     monkeypatch.setattr("equivreg.models.available_weights", lambda: ["default", "tiny", "tiny-7scenes"])
-    assert "equivreg@tiny-7scenes" in benchmark.scan_methods("tiny")
-    assert benchmark.scan_methods("init:small") == benchmark.DEFAULT_METHODS
+    assert {"equivreg@tiny-7scenes", "equivreg(search)"} <= set(benchmark.scan_methods("tiny"))
+    assert set(benchmark.scan_methods("init:small")) - set(benchmark.DEFAULT_METHODS) == {"equivreg(search)"}
 
 
 def test_method_variants():

@@ -184,6 +184,7 @@ _VARIANTS = {
     "features": {"align": "features", "refine": "none"},
     "axes": {"align": "axes", "refine": "none"},
     "verify": {"align": "verify", "refine": "none"},
+    "search": {"align": "search"},  # refined (fast), like equivreg
 }
 
 
@@ -215,15 +216,20 @@ def _method_opts(method: str, weights: str | None, seed: int) -> tuple[str, dict
     return name, {"model": model, "seed": seed, **opts}
 
 
+#: Beside :data:`DEFAULT_METHODS` on the real-scan suites and in the speed table: the global search
+#: (made for partial scans; on ModelNet shapes it changed nothing but the time).
+SEARCH = "equivreg(search)"
+
+
 def scan_methods(weights: str | None) -> tuple[str, ...]:
-    """The default methods for the real-scan suites: as everywhere, plus ``equivreg@W-7scenes`` when
-    weights fine-tuned on 7-Scenes ship beside ``weights`` (the default's name when ``None``)."""
+    """The default methods for the real-scan suites: as everywhere, plus ``equivreg(search)`` and
+    ``equivreg@W-7scenes`` when weights fine-tuned on 7-Scenes ship beside ``weights`` (the default's
+    name when ``None``)."""
     from ..models import DEFAULT_WEIGHTS, available_weights
 
     base = weights or DEFAULT_WEIGHTS
-    if f"{base}-7scenes" not in available_weights():  # also for paths and init: models
-        return DEFAULT_METHODS
-    return (*DEFAULT_METHODS[:2], f"equivreg@{base}-7scenes", *DEFAULT_METHODS[2:])
+    tuned = (f"equivreg@{base}-7scenes",) if f"{base}-7scenes" in available_weights() else ()  # also for paths and init: models
+    return (*DEFAULT_METHODS[:2], *tuned, SEARCH, *DEFAULT_METHODS[2:])
 
 
 def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tuple[float, ...] = ANGLES,
@@ -277,7 +283,7 @@ def run_speed(*, methods: tuple[str, ...] | None = None, pairs: int = 32, weight
     """Seconds for one pair alone, and pairs per second over ``pairs`` pairs (batched where the method
     batches), per method, in one run on ModelNet40 noisy pairs at 180° (1024 points); medians of
     ``repeats`` runs (the machines are shared and noisy)."""
-    methods = methods or DEFAULT_METHODS
+    methods = methods or (*DEFAULT_METHODS[:2], SEARCH, *DEFAULT_METHODS[2:])
     cases, label = make_cases("modelnet-noise", (180.0,), limit=pairs, seed=seed)
     data = [(c.pair.source, c.pair.target) for c in cases]
     rows = []

@@ -16,11 +16,13 @@ Parameters of the classical methods are set once from the target's point spacing
 ``fpfh-ransac+icp`` ``fpfh-ransac`` refined by point-to-plane ICP (threshold 3 d̄)
 ``pca``             principal axes of both clouds, signs fixed by the third moment along each axis
 ``equivreg``        ``register``'s default (batched, one forward pass per point count): the feature
-                    alignment and the principal-axes hypotheses, each polished by 5 point-to-plane
-                    steps on the encoded points, the best fit kept
+                    alignment and the principal-frame hypotheses, each polished by 5 point-to-plane
+                    steps on up to 1024 points of each cloud, the best fit kept
 ``equivreg+icp``    ``register(refine="icp")``: ``equivreg``'s polished poses refined by point-to-plane
                     ICP on every point (threshold 3 d̄), compared again
 ``equivreg(verify)`` the same hypotheses unrefined, the best point-distance fit kept (closed form)
+``equivreg(search)`` ``register(align="search")``: ``equivreg`` with 128 more hypotheses spread over
+                    all rotations (polished the same way)
 ``equivreg(features)`` the paper's closed form alone: Kabsch on the learned features
 ``equivreg(axes)``  principal axes, their signs chosen by the learned features (closed form)
 ==================  ==========================================================================
