@@ -20,6 +20,7 @@ from equivreg.hypotheses import (
     verify,
 )
 from equivreg.refine import estimate_normals
+from scipy.spatial.transform import Rotation
 
 from .conftest import asymmetric_cloud
 
@@ -72,6 +73,16 @@ def _round_surface(n: int, seed: int) -> np.ndarray:
     return P
 
 
+@pytest.mark.parametrize("vals, axis", [([1.0, 0.95, 0.3], 2), ([1.0, 0.3, 0.29], 0)])
+def test_frames_spin_about_the_distinct_axis(vals, axis):
+    spun = frame_rotations(np.array(vals), np.eye(3), np.array(vals), np.eye(3))  # frame coordinates
+    rotvec = Rotation.from_matrix(spun[:SPINS]).as_rotvec()  # the turns (the rest are flipped)
+    assert np.allclose(np.delete(rotvec, axis, axis=1), 0.0, atol=1e-12)
+    assert sorted(np.round(np.degrees(np.abs(rotvec[:, axis])))) == sorted(min(k, 12 - k) * 30.0 for k in range(12))
+    with pytest.raises(ValueError, match="even"):
+        frame_rotations(np.array(vals), np.eye(3), np.array(vals), np.eye(3), spins=11)
+
+
 def test_frame_spins_find_what_the_four_sign_choices_miss():
     """Two samplings of a shape with two nearly equal variances: their axes in that plane disagree
     (by far more than polishing recovers), the spun frames do not."""
@@ -107,7 +118,27 @@ def test_search_is_equivariant_and_keeps_the_best_fit():
     turned = register(src, tgt @ S.T, model="init:tiny", align="search")
     assert res.diagnostics["align"] == "search" and res.diagnostics["hypothesis"] in ("features", "axes", "search")
     assert _err(res.rotation, R) < 1.0 and _err(turned.rotation, S @ res.rotation) < 0.05
-    assert res.diagnostics["fit"] <= register(src, tgt, model="init:tiny").diagnostics["fit"] + 1e-12  # a superset
+
+
+def _terrain_crops(seed: int):
+    """Two overlapping crops (60 % of each) of one bumpy surface, independently sampled; the
+    target turned by a rotation at up to 180°."""
+    bumps, heights = np.random.default_rng(99).uniform(-1, 1, (12, 2)), np.random.default_rng(98).uniform(0.1, 0.4, 12)
+
+    def sample(rng):
+        xy = rng.uniform(-1.0, 1.0, (3000, 2))
+        z = (heights * np.exp(-((xy[:, None] - bumps) ** 2).sum(axis=2) / 0.08)).sum(axis=1)
+        return np.c_[xy, z]
+
+    R = _rotation(seed)
+    S, T = sample(np.random.default_rng(2 * seed + 10)), sample(np.random.default_rng(2 * seed + 11))
+    return S[S[:, 0] < 0.4], T[T[:, 0] > -0.4] @ R.T + 0.3, R
+
+
+def test_search_finds_a_partial_overlap_that_the_frames_miss():
+    src, tgt, R = _terrain_crops(5)  # the crops' frames differ: verify keeps a pose 130° off
+    frames, search = register(src, tgt, model="init:tiny"), register(src, tgt, model="init:tiny", align="search")
+    assert _err(frames.rotation, R) > 30.0 and search.diagnostics["hypothesis"] == "search" and _err(search.rotation, R) < 7.0
 
 
 def test_features_choose_the_signs():

@@ -195,5 +195,8 @@ def test_verification_sees_the_denser_cloud_at_its_own_count(monkeypatch):
     sparse = Q[np.random.default_rng(0).permutation(len(Q))[:300]]
     results = register_many([(P, sparse), (P, Q)], model=TINY, points=512)
     assert [r.diagnostics["points"] for r in results] == [[300, 300], [512, 512]]
-    assert sizes == [(512, 300), (512, 512)]
+    assert sorted(sizes) == [(512, 300), (512, 512)]  # pairs are verified in threads: any order
     assert err_deg(results[1].rotation, R) < 1e-6 and err_deg(results[0].rotation, R) < 2.0
+    sizes.clear()  # alone, the denser cloud's 512 points are sampled for the verification only
+    alone = register(P, sparse, model=TINY, points=512)
+    assert sizes == [(512, 300)] and np.allclose(alone.rotation, results[0].rotation, atol=1e-9)

@@ -65,7 +65,7 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--align", choices=("verify", "features", "axes", "search"), default="verify",
                    help="verify (default): the feature rotation and the principal-axes rotations, the one that fits "
                    "best wins (see --refine); search: those and 128 more spread over all rotations, for partial "
-                   "scans of scenes (about 8x slower); features: the paper's closed form (Kabsch on the learned "
+                   "scans of scenes (about 5x slower); features: the paper's closed form (Kabsch on the learned "
                    "features); axes: principal axes with signs chosen by the features (features where two variances of a cloud "
                    "are within 2%%)")
 
@@ -155,7 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
         "translation. Data: $EQUIVREG_DATA or ../shared/data.",
     )
     bench.add_argument("suite", help="a suite name, speed, or all")
-    bench.add_argument("--methods", help="comma-separated (default: all): equivreg, equivreg+icp, equivreg(verify), equivreg(features), "
+    bench.add_argument("--methods", help="comma-separated (default: every method below but the ablation's; equivreg(search) only on the scan suites and speed): equivreg, equivreg+icp, equivreg(verify), equivreg(features), "
                        "equivreg(axes), icp, icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, pca. equivreg is register's default "
                        "(feature and principal-axes hypotheses, polished and verified), equivreg+icp those refined by ICP on every point, "
                        "equivreg(search) with 128 more hypotheses spread over all rotations (default on the scan suites and speed); "

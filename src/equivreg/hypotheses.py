@@ -9,6 +9,8 @@ the signs of its axes (four proper rotations) and only where the variances diffe
 * :func:`axes_rotations` — the four rotations that map the source's axes onto the target's;
 * :func:`frame_rotations` — those, or, where two variances are close (the axes in their plane are
   then set by the sampling), the frame spun about its third axis (:data:`SPINS` steps, flipped too);
+* :func:`search_rotations` — 128 rotations between the frames spread over all rotations (a global
+  search, for partial scans whose frames and features both miss);
 * :func:`feature_signed_axes` — the one of them that best agrees with the features (closed form);
 * :func:`alignment_score` / :func:`select` — the trimmed mean nearest-neighbour distance after
   each hypothesis, and the best one (invariant scores, so the choice stays equivariant);
@@ -73,7 +75,8 @@ DISTINCT_DEG = 10.0
 TIE_RATIO = 0.97
 
 #: A runner-up fit ratio from which the kept pose counts as ambiguous (another pose fits nearly as
-#: well). On ModelNet10 resampled pairs at 180° (120 test shapes) it flagged 8 of the 10 poses off by
+#: well). When it was chosen (before :func:`frame_rotations`; README has today's figures), on
+#: ModelNet10 resampled pairs at 180° (120 test shapes) it flagged 8 of the 10 poses off by
 #: more than 10° and 8 of the 109 right ones; the mean error of the unflagged pairs was 2.4°.
 AMBIGUOUS_RATIO = 0.9
 
@@ -123,21 +126,25 @@ def frame_rotations(vals_source: np.ndarray, axes_source: np.ndarray, vals_targe
     The four sign choices of :func:`axes_rotations`, unless a successive pair of variances is
     within ``spin_gap`` (relative, in either cloud): the axes of that pair are then unreliable, and
     the frame is turned about the third axis in ``spins`` equal steps, each also flipped about a
-    second axis (``2 · spins`` rotations, the four sign choices among them for even ``spins``).
+    second axis (``2 · spins`` rotations, the four sign choices among them). ``spins`` must be even:
+    then flipping the signs of either frame's axes only reorders the set (equivariant). The closer
+    pair of either cloud decides the axis; for nearly round clouds (both gaps small) or partial scans
+    whose frames disagree, ``align="search"`` (:func:`search_rotations`) is the wider net.
 
     >>> P = np.random.default_rng(0).normal(size=(500, 3)) * [3.0, 1.0, 1.01]  # two close variances
-    >>> (vs, As), (vt, At) = principal_frames(P), principal_frames(P[:, [1, 0, 2]])
+    >>> (vs, As), (vt, At) = principal_frames(P), principal_frames(P @ Rotation.from_rotvec([0.3, 2.0, -1.0]).as_matrix().T)
     >>> frame_rotations(vs, As, vt, At).shape, frame_rotations(vs, As, vt, At, spin_gap=0.0).shape
     ((24, 3, 3), (4, 3, 3))
     """
+    if spins < 2 or spins % 2:
+        raise ValueError(f"spins must be even and >= 2 (equivariance), got {spins}")
     gaps = np.minimum(_gaps(vals_source), _gaps(vals_target))  # per successive pair, the closer of the clouds
     if min(gaps) >= spin_gap:
         return axes_rotations(axes_source, axes_target)
     axis = 2 if gaps[0] < gaps[1] else 0  # the distinct one: the nearly equal pair spans the other two
     turns = Rotation.from_rotvec(np.outer(np.arange(spins) * (2 * np.pi / spins), np.eye(3)[axis])).as_matrix()  # [S, 3, 3]
     flip = np.diag(np.where(np.arange(3) == (axis + 1) % 3, 1.0, -1.0))  # 180° about the next axis
-    frames = np.concatenate([turns, turns @ flip])  # [2S, 3, 3], in principal coordinates
-    return np.einsum("ij,kjl,ml->kim", axes_target, frames, axes_source)
+    return _between(axes_source, np.concatenate([turns, turns @ flip]), axes_target)  # [2S, 3, 3]
 
 
 def search_rotations(axes_source: np.ndarray, axes_target: np.ndarray, bases: int = SEARCH_BASES) -> np.ndarray:
@@ -155,7 +162,12 @@ def search_rotations(axes_source: np.ndarray, axes_target: np.ndarray, bases: in
     >>> S.shape, bool(np.abs(S[:, None] - F[None]).max(axis=(2, 3)).min(axis=1).max() < 1e-12)  # the same set
     ((128, 3, 3), True)
     """
-    return np.einsum("ij,kjl,ml->kim", axes_target, _search_frames(bases), axes_source)
+    return _between(axes_source, _search_frames(bases), axes_target)
+
+
+def _between(axes_source: np.ndarray, frames: np.ndarray, axes_target: np.ndarray) -> np.ndarray:
+    """Rotations ``[K, 3, 3]`` in principal coordinates → world: ``A_t F A_sᵀ`` for each ``F``."""
+    return np.einsum("ij,kjl,ml->kim", axes_target, frames, axes_source)
 
 
 def _sign_orbits(g: np.ndarray) -> np.ndarray:

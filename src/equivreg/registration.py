@@ -197,8 +197,8 @@ def register_many(
             (where the axes are sharper than the features) and on partial scans (where the features
             are). ``"search"``: ``"verify"``'s hypotheses and 128 more spread over all rotations
             (:func:`~equivreg.hypotheses.search_rotations`), for partial scans of scenes where neither
-            the features nor the principal axes come near the truth (100 3DMatch fragment pairs at
-            180°: mean 62° → 44°, median 22° → 12°; about 8× slower). All are equivariant and global: the error
+            the features nor the principal axes come near the truth (the results page's 3DMatch
+            pairs: means 46–58° → 20–39°, median at 180° 28° → 7.6°; about 5× slower). All are equivariant and global: the error
             does not depend on the start.
         refine: ``"fast"`` (default): every hypothesis gets
             :data:`~equivreg.hypotheses.POLISH_STEPS` point-to-plane ICP steps on each cloud at up
@@ -284,8 +284,9 @@ def register_many(
     if not clouds:
         return []
     # Hypotheses are verified on each cloud at up to `points` points, not at the pair's matched count:
-    # the denser cloud keeps its resolution (ModelNet10 test shapes, 1024 vs 512 points at 180°, 119 pairs:
-    # 15.7° → 12.7° mean against verifying on 512 vs 512, both with hypotheses.frame_rotations).
+    # the denser cloud keeps its resolution (ModelNet10 test shapes, 1024 vs 512 points, the 180° column of
+    # `equivreg benchmark modelnet-density --dataset modelnet10 --limit 120`, 119 pairs: 15.7° mean when
+    # verified on 512 vs 512, 12.7° so; both with hypotheses.frame_rotations).
     verified_on: dict[int, np.ndarray] = {}
     for inp in dict.fromkeys(slot_input):
         count = points if points is not None and len(inputs[inp]) > points else None

@@ -177,7 +177,7 @@ def _evaluate(cases: list[Case], transforms: list[np.ndarray], rng: np.random.Ge
 
 #: ``equivreg(VARIANT)``: the neighbourhoods of the supplement's ablation (on the paper's closed
 #: form, the features being what it compares) or one of ``register``'s ``align`` modes, unrefined
-#: (closed forms: what the hypotheses alone are worth).
+#: (closed forms: what the hypotheses alone are worth) — except ``search``, refined like ``equivreg``.
 _VARIANTS = {
     "knn": {"align": "features", "refine": "none"},  # = features: the ablation's label for the default neighbourhoods
     "ball": {"align": "features", "refine": "none", "radius": BALL_RADIUS},
@@ -229,7 +229,12 @@ def scan_methods(weights: str | None) -> tuple[str, ...]:
 
     base = weights or DEFAULT_WEIGHTS
     tuned = (f"equivreg@{base}-7scenes",) if f"{base}-7scenes" in available_weights() else ()  # also for paths and init: models
-    return (*DEFAULT_METHODS[:2], *tuned, SEARCH, *DEFAULT_METHODS[2:])
+    return _with_search(tuned)
+
+
+def _with_search(extra: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """:data:`DEFAULT_METHODS` with ``extra`` and :data:`SEARCH` after equivreg's two refined rows."""
+    return (*DEFAULT_METHODS[:2], *extra, SEARCH, *DEFAULT_METHODS[2:])
 
 
 def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tuple[float, ...] = ANGLES,
@@ -283,7 +288,7 @@ def run_speed(*, methods: tuple[str, ...] | None = None, pairs: int = 32, weight
     """Seconds for one pair alone, and pairs per second over ``pairs`` pairs (batched where the method
     batches), per method, in one run on ModelNet40 noisy pairs at 180° (1024 points); medians of
     ``repeats`` runs (the machines are shared and noisy)."""
-    methods = methods or (*DEFAULT_METHODS[:2], SEARCH, *DEFAULT_METHODS[2:])
+    methods = methods or _with_search()
     cases, label = make_cases("modelnet-noise", (180.0,), limit=pairs, seed=seed)
     data = [(c.pair.source, c.pair.target) for c in cases]
     rows = []
