@@ -32,6 +32,7 @@ def benchmark_section(results: Path, name: str) -> str:
     lines = ["", f"## Benchmark (`{command}`; full tables in `docs/results.md`)", "",
              "`equivreg` is `register`'s default (`--align verify --refine fast`: feature and principal-axes hypotheses, "
              "each polished by point-to-plane steps, the best fit kept); `+icp`: every polished pose refined by ICP, compared again; "
+             "`equivreg(search)`: `--align search` (128 more hypotheses spread over all rotations, polished the same way; on the scan suites); "
              "`equivreg(verify)`, `(features)` (the paper's closed form alone), `(axes)`: unrefined closed forms.", "",
              "| suite | data | method | max angle | mean (°) | median (°) | recall 5° | pairs |", "|---|---|---|---|---|---|---|---|"]
     for path in sorted((results / "json").glob("*.json")):
