@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from equivreg import InputError, register
+from equivreg import InputError, hypotheses, register
 from equivreg.geometry import random_rotation, rotation_error_deg
 from equivreg.hypotheses import (
     MIN_GAP,
@@ -118,6 +118,7 @@ def test_search_is_equivariant_and_keeps_the_best_fit():
     turned = register(src, tgt @ S.T, model="init:tiny", align="search")
     assert res.diagnostics["align"] == "search" and res.diagnostics["hypothesis"] in ("features", "axes", "search")
     assert _err(res.rotation, R) < 1.0 and _err(turned.rotation, S @ res.rotation) < 0.05
+    assert not register(src, tgt, model="init:tiny").diagnostics["searched"]  # the default's fit is good: no search
 
 
 def _terrain_crops(seed: int):
@@ -135,10 +136,16 @@ def _terrain_crops(seed: int):
     return S[S[:, 0] < 0.4], T[T[:, 0] > -0.4] @ R.T + 0.3, R
 
 
-def test_search_finds_a_partial_overlap_that_the_frames_miss():
-    src, tgt, R = _terrain_crops(5)  # the crops' frames differ: verify keeps a pose 130° off
-    frames, search = register(src, tgt, model="init:tiny"), register(src, tgt, model="init:tiny", align="search")
-    assert _err(frames.rotation, R) > 30.0 and search.diagnostics["hypothesis"] == "search" and _err(search.rotation, R) < 7.0
+def test_search_finds_a_partial_overlap_that_the_frames_miss(monkeypatch):
+    """The crops' frames differ, and the kept fit of the frames' and features' hypotheses is poor:
+    ``verify`` (the default) then searches, as ``align="search"`` always does."""
+    src, tgt, R = _terrain_crops(5)
+    default, search = register(src, tgt, model="init:tiny"), register(src, tgt, model="init:tiny", align="search")
+    assert default.diagnostics["searched"] and search.diagnostics["hypothesis"] == "search" and _err(search.rotation, R) < 7.0
+    assert np.allclose(default.rotation, search.rotation)  # the same hypotheses, the same choice
+    monkeypatch.setattr(hypotheses, "SEARCH_FIT", np.inf)  # never widen: the frames alone keep a pose 130° off
+    frames = register(src, tgt, model="init:tiny")
+    assert not frames.diagnostics["searched"] and _err(frames.rotation, R) > 30.0
 
 
 def test_features_choose_the_signs():

@@ -38,7 +38,7 @@ from scipy.spatial.transform import Rotation
 from .geometry import rotation_error_deg
 
 __all__ = ["principal_frames", "relative_gap", "axes_rotations", "frame_rotations", "search_rotations", "feature_signed_axes", "alignment_score", "select",
-           "polish", "verify", "rank", "Verified", "Refiner", "MIN_GAP", "SPIN_GAP", "SPINS", "SEARCH_BASES", "POLISH_STEPS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO"]
+           "polish", "verify", "rank", "Verified", "Refiner", "MIN_GAP", "SPIN_GAP", "SPINS", "SEARCH_BASES", "SEARCH_FIT", "POLISH_STEPS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO"]
 
 #: Smallest relative gap between successive variances for which principal axes are trusted: below it
 #: the sampling noise of 1024 points (≈ 1/√N of the variance) turns the axes within the plane of the
@@ -58,6 +58,13 @@ SPINS = 12
 
 #: :func:`search_rotations`: base rotations (each in 16 sign variants: 128 hypotheses).
 SEARCH_BASES = 8
+
+#: ``register``'s ``align="verify"`` adds :func:`search_rotations` when the kept polished fit exceeds
+#: this many of the target's point spacings (``refine.point_spacing``): every hypothesis missed.
+#: On the results page's pairs at 180° (a scratch script) the kept fits of ModelNet40 pairs (noise,
+#: densities, resampling, right or flipped) and of 7-Scenes partial frames were at most 0.36
+#: spacings; of 3DMatch fragments 0.9–1.9 when right and 1.4–4.2 when wrong.
+SEARCH_FIT = 0.6
 
 #: Point-to-plane steps of :func:`polish` in :func:`verify` (its prototype, on ModelNet10 resampled pairs at 180°,
 #: 120 test shapes: mean error 31.6° unpolished, 14.6° after 3 steps, 9.0° after 5, 10.3° after 10).

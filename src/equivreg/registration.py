@@ -20,6 +20,7 @@ from .data.sampling import farthest_point_sample, normalize_cloud, random_sample
 from .errors import InputError
 from .geometry import check_cloud_rank, matrix_to_quaternion
 from .io import read_points
+from .refine import point_spacing
 from .models import EquivRegModel, load_model
 
 __all__ = ["CloudLike", "RegistrationResult", "register", "register_many", "as_points"]
@@ -193,7 +194,9 @@ def register_many(
             (default): the ``"features"`` rotation and the rotations between the principal frames
             (:func:`~equivreg.hypotheses.frame_rotations`: the four sign choices of the axes, or the
             frame spun about its third axis where two variances are close), the one that fits best
-            (:func:`~equivreg.hypotheses.verify`) wins — robust on shapes
+            (:func:`~equivreg.hypotheses.verify`) wins, and when even that fit is poor (more than
+            :data:`~equivreg.hypotheses.SEARCH_FIT` point spacings, refined modes only) the
+            ``"search"`` set is verified too — robust on shapes
             (where the axes are sharper than the features) and on partial scans (where the features
             are). ``"search"``: ``"verify"``'s hypotheses and 128 more spread over all rotations
             (:func:`~equivreg.hypotheses.search_rotations`), for partial scans of scenes where neither
@@ -210,7 +213,8 @@ def register_many(
             iteration at all). Refined results keep the hypothesis before refinement as
             ``diagnostics["global_rotation"]`` / ``["global_translation"]``.
 
-    Diagnostics: ``hypothesis`` (``"features"``, ``"axes"`` or ``"search"``: which was kept), ``fit`` (its
+    Diagnostics: ``hypothesis`` (``"features"``, ``"axes"`` or ``"search"``: which was kept),
+    ``searched`` (whether the ``"search"`` set was among the hypotheses), ``fit`` (its
     :func:`~equivreg.hypotheses.alignment_score` on the compared points, input units:
     point-to-plane when refined, point distances otherwise), ``runner_up`` (``{"fit_ratio",
     "angle_deg"}`` of the best pose at least :data:`~equivreg.hypotheses.DISTINCT_DEG` away, or
@@ -342,8 +346,13 @@ def register_many(
         def icp(poses: np.ndarray) -> np.ndarray:  # every polished pose, on every point (the clouds prepared once)
             return refine_icp(inputs[slot_input[a]], inputs[slot_input[b]], poses)
 
-        return cands, names, hypotheses.verify(verified_on[slot_input[a]], verified_on[slot_input[b]], cands, steps=steps,
-                                               refine=icp if refine == "icp" else None)
+        source, target = verified_on[slot_input[a]], verified_on[slot_input[b]]
+        verified = hypotheses.verify(source, target, cands, steps=steps, refine=icp if refine == "icp" else None)
+        if align == "verify" and steps > 0 and verified.scores[verified.best] > hypotheses.SEARCH_FIT * point_spacing(target):
+            spread = list(hypotheses.search_rotations(axes_s, axes_t))  # every hypothesis missed: search all rotations
+            cands, names = cands + spread, names + ["search"] * len(spread)
+            verified = hypotheses.verify(source, target, cands, steps=steps, refine=icp if refine == "icp" else None)
+        return cands, names, verified
 
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
     with ThreadPoolExecutor(max_workers=max(1, min(torch.get_num_threads(), len(pair_slots)))) as pool:
@@ -365,7 +374,7 @@ def register_many(
             diagnostics |= {"global_rotation": cands[best].tolist(), "global_translation": (c_tgt - cands[best] @ c_src).tolist()}
             R, t = verified.rotations[verified.best].copy(), verified.translations[verified.best].copy()
         runner = verified.runner_up
-        diagnostics |= {"hypothesis": names[best], "fit": verified.scores[verified.best],
+        diagnostics |= {"hypothesis": names[best], "fit": verified.scores[verified.best], "searched": "search" in names,
                         "runner_up": None if runner is None else {"fit_ratio": runner[0], "angle_deg": runner[1]}}
         resid = float((q_tgt[i] - q_src[i] @ torch.from_numpy(R).T).norm() / q_tgt[i].norm().clamp_min(1e-300))
         results.append(

@@ -17,7 +17,8 @@ Parameters of the classical methods are set once from the target's point spacing
 ``pca``             principal axes of both clouds, signs fixed by the third moment along each axis
 ``equivreg``        ``register``'s default (batched, one forward pass per point count): the feature
                     alignment and the principal-frame hypotheses, each polished by 5 point-to-plane
-                    steps on up to 1024 points of each cloud, the best fit kept
+                    steps on up to 1024 points of each cloud, the best fit kept (and the
+                    ``equivreg(search)`` set too where that fit is poor)
 ``equivreg+icp``    ``register(refine="icp")``: ``equivreg``'s polished poses refined by point-to-plane
                     ICP on every point (threshold 3 d̄), compared again
 ``equivreg(verify)`` the same hypotheses unrefined, the best point-distance fit kept (closed form)
