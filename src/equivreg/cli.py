@@ -65,7 +65,7 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--align", choices=("verify", "features", "axes", "search"), default="verify",
                    help="verify (default): the feature rotation and the principal-axes rotations, the one that fits "
                    "best wins (see --refine), and when even its fit is poor (partial scans) the search set too; search: those and 128 more spread over all rotations, for partial "
-                   "scans of scenes (about 5x slower); features: the paper's closed form (Kabsch on the learned "
+                   "scans of scenes (3-5x slower; verify searches too where its fit is poor); features: the paper's closed form (Kabsch on the learned "
                    "features); axes: principal axes with signs chosen by the features (features where two variances of a cloud "
                    "are within 2%%)")
 

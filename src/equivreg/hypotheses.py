@@ -61,9 +61,10 @@ SEARCH_BASES = 8
 
 #: ``register``'s ``align="verify"`` adds :func:`search_rotations` when the kept polished fit exceeds
 #: this many of the target's point spacings (``refine.point_spacing``): every hypothesis missed.
-#: On the results page's pairs at 180° (a scratch script) the kept fits of ModelNet40 pairs (noise,
-#: densities, resampling, right or flipped) and of 7-Scenes partial frames were at most 0.36
-#: spacings; of 3DMatch fragments 0.9–1.9 when right and 1.4–4.2 when wrong.
+#: On the results page's data at 180° (60 shapes or fragment pairs per suite, 19 7-Scenes frames; a
+#: scratch script) the kept fits of ModelNet40 pairs (densities, resampling, right or flipped) and of
+#: 7-Scenes partial frames were at most 0.36 spacings; of 3DMatch fragments 0.9–1.9 when right and
+#: 1.4–4.2 when wrong.
 SEARCH_FIT = 0.6
 
 #: Point-to-plane steps of :func:`polish` in :func:`verify` (its prototype, on ModelNet10 resampled pairs at 180°,

@@ -20,8 +20,8 @@ from .data.sampling import farthest_point_sample, normalize_cloud, random_sample
 from .errors import InputError
 from .geometry import check_cloud_rank, matrix_to_quaternion
 from .io import read_points
-from .refine import point_spacing
 from .models import EquivRegModel, load_model
+from .refine import point_spacing
 
 __all__ = ["CloudLike", "RegistrationResult", "register", "register_many", "as_points"]
 
@@ -201,7 +201,7 @@ def register_many(
             are). ``"search"``: ``"verify"``'s hypotheses and 128 more spread over all rotations
             (:func:`~equivreg.hypotheses.search_rotations`), for partial scans of scenes where neither
             the features nor the principal axes come near the truth (the results page's 3DMatch
-            pairs: means 46–58° → 20–39°, median at 180° 28° → 7.6°; about 5× slower). All are equivariant and global: the error
+            pairs: means 46–58° → 20–39°, median at 180° 28° → 7.6°; 3–5× slower). All are equivariant and global: the error
             does not depend on the start.
         refine: ``"fast"`` (default): every hypothesis gets
             :data:`~equivreg.hypotheses.POLISH_STEPS` point-to-plane ICP steps on each cloud at up
