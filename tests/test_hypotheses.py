@@ -143,6 +143,9 @@ def test_search_finds_a_partial_overlap_that_the_frames_miss(monkeypatch):
     default, search = register(src, tgt, model="init:tiny"), register(src, tgt, model="init:tiny", align="search")
     assert default.diagnostics["searched"] and search.diagnostics["hypothesis"] == "search" and _err(search.rotation, R) < 7.0
     assert np.allclose(default.rotation, search.rotation)  # the same hypotheses, the same choice
+    for kwargs in ({"refine": "none"}, {"align": "features"}, {"align": "axes"}):  # only refined verify widens
+        assert not register(src, tgt, model="init:tiny", **kwargs).diagnostics["searched"]
+    assert register(src, tgt, model="init:tiny").to_dict()["searched"] is True
     monkeypatch.setattr(hypotheses, "SEARCH_FIT", np.inf)  # never widen: the frames alone keep a pose 130° off
     frames = register(src, tgt, model="init:tiny")
     assert not frames.diagnostics["searched"] and _err(frames.rotation, R) > 30.0

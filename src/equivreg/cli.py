@@ -93,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
         "which rotation --align kept), fit (its trimmed mean point-to-plane distance, input units; nearest-neighbour "
         "distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least 10 deg "
         "away, or null: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (ratio >= 0.9: "
-        "then a warning goes to stderr).\n"
+        "then a warning goes to stderr), searched (whether the search set was among the hypotheses).\n"
         "--pairs CSV: header 'source,target'; relative paths are taken from the CSV's folder; "
         "results print one per line in input order.",
     )

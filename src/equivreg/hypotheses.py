@@ -60,7 +60,8 @@ SPINS = 12
 SEARCH_BASES = 8
 
 #: ``register``'s ``align="verify"`` adds :func:`search_rotations` when the kept polished fit exceeds
-#: this many of the target's point spacings (``refine.point_spacing``): every hypothesis missed.
+#: this many of the target's point spacings (``refine.point_spacing``): the fit is poor, as on
+#: partial scans (calibrated with ``points=1024``).
 #: On the results page's data at 180° (60 shapes or fragment pairs per suite, 19 7-Scenes frames; a
 #: scratch script) the kept fits of ModelNet40 pairs (densities, resampling, right or flipped) and of
 #: 7-Scenes partial frames were at most 0.36 spacings; of 3DMatch fragments 0.9–1.9 when right and

@@ -99,6 +99,7 @@ class RegistrationResult:
             "hypothesis": self.diagnostics.get("hypothesis"),
             "fit": self.diagnostics.get("fit"),
             "runner_up": self.diagnostics.get("runner_up"),
+            "searched": self.diagnostics.get("searched"),
             "ambiguous": self.ambiguous,
         }
 
@@ -201,7 +202,8 @@ def register_many(
             are). ``"search"``: ``"verify"``'s hypotheses and 128 more spread over all rotations
             (:func:`~equivreg.hypotheses.search_rotations`), for partial scans of scenes where neither
             the features nor the principal axes come near the truth (the results page's 3DMatch
-            pairs: means 46–58° → 20–39°, median at 180° 28° → 7.6°; 3–5× slower). All are equivariant and global: the error
+            pairs, against the frames and features alone: means 46–58° → 20–39°, median at 180°
+            28° → 7.6°; 3–5× slower). All are equivariant and global: the error
             does not depend on the start.
         refine: ``"fast"`` (default): every hypothesis gets
             :data:`~equivreg.hypotheses.POLISH_STEPS` point-to-plane ICP steps on each cloud at up
@@ -325,6 +327,10 @@ def register_many(
     if refine == "icp":
         from .refine import refine_icp
 
+    def spacing(cloud: np.ndarray) -> float:
+        """The point spacing at the resolution verify scores a cloud (every ⌈N / 4096⌉-th point)."""
+        return point_spacing(cloud[:: -(-len(cloud) // 4096)])
+
     def choose(i: int) -> tuple[list[np.ndarray], list[str], hypotheses.Verified]:
         """Pair ``i``'s global hypotheses, their names and their verification."""
         a, b = pair_slots[i]
@@ -348,8 +354,8 @@ def register_many(
 
         source, target = verified_on[slot_input[a]], verified_on[slot_input[b]]
         verified = hypotheses.verify(source, target, cands, steps=steps, refine=icp if refine == "icp" else None)
-        if align == "verify" and steps > 0 and verified.scores[verified.best] > hypotheses.SEARCH_FIT * point_spacing(target):
-            spread = list(hypotheses.search_rotations(axes_s, axes_t))  # every hypothesis missed: search all rotations
+        if align == "verify" and steps > 0 and verified.scores[verified.best] > hypotheses.SEARCH_FIT * spacing(target):
+            spread = list(hypotheses.search_rotations(axes_s, axes_t))  # a poor fit (a partial scan?): search all rotations
             cands, names = cands + spread, names + ["search"] * len(spread)
             verified = hypotheses.verify(source, target, cands, steps=steps, refine=icp if refine == "icp" else None)
         return cands, names, verified
