@@ -37,7 +37,7 @@ from scipy.spatial.transform import Rotation
 
 from .geometry import rotation_error_deg
 
-__all__ = ["principal_frames", "relative_gap", "axes_rotations", "frame_rotations", "search_rotations", "feature_signed_axes", "alignment_score", "select",
+__all__ = ["principal_frames", "relative_gap", "scored_points", "axes_rotations", "frame_rotations", "search_rotations", "feature_signed_axes", "alignment_score", "select",
            "polish", "verify", "rank", "Verified", "Refiner", "MIN_GAP", "SPIN_GAP", "SPINS", "SEARCH_BASES", "SEARCH_FIT", "POLISH_STEPS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO"]
 
 #: Smallest relative gap between successive variances for which principal axes are trusted: below it
@@ -208,6 +208,16 @@ def feature_signed_axes(q_source: np.ndarray, q_target: np.ndarray, axes_source:
     return cands[int(np.argmin(resid))]
 
 
+def scored_points(cloud: np.ndarray, max_points: int = 4096) -> np.ndarray:
+    """The points of ``cloud`` ``[N, 3]`` that :func:`select` and :func:`verify` score it on: every
+    ``⌈N / max_points⌉``-th one.
+
+    >>> len(scored_points(np.zeros((10_000, 3)))), len(scored_points(np.zeros((100, 3))))
+    (3334, 100)
+    """
+    return _strided(cloud, len(cloud), max_points)
+
+
 def _strided(rows: np.ndarray, n: int, max_points: int) -> np.ndarray:
     """Every ``⌈n / max_points⌉``-th row (``n``: the cloud's size, the rows may be its normals)."""
     return rows[:: -(-n // max_points)]
@@ -260,7 +270,7 @@ def select(source: np.ndarray, target: np.ndarray, candidates: Sequence[np.ndarr
     """
     if normals is not None:
         normals = (_strided(normals[0], len(source), max_points), _strided(normals[1], len(target), max_points))
-    source, target = _strided(source, len(source), max_points), _strided(target, len(target), max_points)
+    source, target = scored_points(source, max_points), scored_points(target, max_points)
     trees = (cKDTree(source), cKDTree(target))
     ts = [None] * len(candidates) if translations is None else translations
     scores = [alignment_score(source, target, R, t, trees=trees, normals=normals) for R, t in zip(candidates, ts, strict=True)]
@@ -355,7 +365,7 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: Sequence[np.ndarra
     """
     rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     count = len(rotations)
-    src, tgt = _strided(source, len(source), max_points), _strided(target, len(target), max_points)
+    src, tgt = scored_points(source, max_points), scored_points(target, max_points)
     if steps > 0:
         from .refine import estimate_normals
 

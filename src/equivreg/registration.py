@@ -327,10 +327,6 @@ def register_many(
     if refine == "icp":
         from .refine import refine_icp
 
-    def spacing(cloud: np.ndarray) -> float:
-        """The point spacing at the resolution verify scores a cloud (every ⌈N / 4096⌉-th point)."""
-        return point_spacing(cloud[:: -(-len(cloud) // 4096)])
-
     def choose(i: int) -> tuple[list[np.ndarray], list[str], hypotheses.Verified]:
         """Pair ``i``'s global hypotheses, their names and their verification."""
         a, b = pair_slots[i]
@@ -353,11 +349,12 @@ def register_many(
             return refine_icp(inputs[slot_input[a]], inputs[slot_input[b]], poses)
 
         source, target = verified_on[slot_input[a]], verified_on[slot_input[b]]
-        verified = hypotheses.verify(source, target, cands, steps=steps, refine=icp if refine == "icp" else None)
-        if align == "verify" and steps > 0 and verified.scores[verified.best] > hypotheses.SEARCH_FIT * spacing(target):
+        refiner = icp if refine == "icp" else None
+        verified = hypotheses.verify(source, target, cands, steps=steps, refine=refiner)
+        if align == "verify" and steps > 0 and verified.scores[verified.best] > hypotheses.SEARCH_FIT * point_spacing(hypotheses.scored_points(target)):
             spread = list(hypotheses.search_rotations(axes_s, axes_t))  # a poor fit (a partial scan?): search all rotations
             cands, names = cands + spread, names + ["search"] * len(spread)
-            verified = hypotheses.verify(source, target, cands, steps=steps, refine=icp if refine == "icp" else None)
+            verified = hypotheses.verify(source, target, cands, steps=steps, refine=refiner)
         return cands, names, verified
 
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
