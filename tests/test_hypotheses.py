@@ -142,13 +142,36 @@ def test_search_finds_a_partial_overlap_that_the_frames_miss(monkeypatch):
     src, tgt, R = _terrain_crops(5)
     default, search = register(src, tgt, model="init:tiny"), register(src, tgt, model="init:tiny", align="search")
     assert default.diagnostics["searched"] and search.diagnostics["hypothesis"] == "search" and _err(search.rotation, R) < 7.0
-    assert np.allclose(default.rotation, search.rotation)  # the same hypotheses, the same choice
+    # the same hypotheses; the default polishes the extra ones apart (pruned among themselves), so its pose differs a little
+    assert _err(default.rotation, R) < 7.0 and _err(default.rotation, search.rotation) < 7.0
     for kwargs in ({"refine": "none"}, {"align": "features"}, {"align": "axes"}):  # only refined verify widens
         assert not register(src, tgt, model="init:tiny", **kwargs).diagnostics["searched"]
     assert register(src, tgt, model="init:tiny").to_dict()["searched"] is True
     monkeypatch.setattr(hypotheses, "SEARCH_FIT", np.inf)  # never widen: the frames alone keep a pose 130° off
     frames = register(src, tgt, model="init:tiny")
     assert not frames.diagnostics["searched"] and _err(frames.rotation, R) > 30.0
+
+
+def test_widening_polishes_and_refines_each_hypothesis_once(monkeypatch):
+    """A poor fit widens inside ``verify``: the first hypotheses are polished (and refined) once,
+    then only the extra ones; all are ranked together, and the kept one is named in input order."""
+    src, tgt, R = _terrain_crops(5)
+    frames = frame_rotations(*principal_frames(src), *principal_frames(tgt))
+    spread = search_rotations(principal_frames(src)[1], principal_frames(tgt)[1])
+    polished, refined, real = [], [], hypotheses.polish
+    monkeypatch.setattr(hypotheses, "polish", lambda s, t, rots, **kw: polished.append(len(rots)) or real(s, t, rots, **kw))
+
+    def refine(poses):
+        refined.append(len(poses))
+        return poses
+
+    v = verify(src, tgt, frames, refine=refine, widen=spread)
+    assert v.widened and polished == refined == [len(frames), len(spread)]
+    assert len(v.rotations) == 2 * (len(frames) + len(spread)) and v.hypothesis >= len(frames)
+    f, m = len(frames), len(spread)  # poses: frames polished, refined; spread polished, refined
+    assert _err(v.rotations[v.best], R) < 7.0 and v.best >= 2 * f and v.hypothesis == f + (v.best - 2 * f) % m
+    with pytest.raises(ValueError, match="polished"):
+        verify(src, tgt, frames, steps=0, widen=spread)
 
 
 def test_features_choose_the_signs():

@@ -59,9 +59,10 @@ SPINS = 12
 #: :func:`search_rotations`: base rotations (each in 16 sign variants: 128 hypotheses).
 SEARCH_BASES = 8
 
-#: ``register``'s ``align="verify"`` adds :func:`search_rotations` when the kept polished fit exceeds
-#: this many of the target's point spacings (``refine.point_spacing``): the fit is poor, as on
-#: partial scans (calibrated with ``points=1024``).
+#: :func:`verify` adds its ``widen`` rotations (``register``'s ``align="verify"``:
+#: :func:`search_rotations`) when the kept polished fit exceeds this many of the target's point
+#: spacings (``refine.point_spacing`` of the scored points): the fit is poor, as on partial scans
+#: (calibrated with ``points=1024``).
 #: On the results page's data at 180° (60 shapes or fragment pairs per suite, 19 7-Scenes frames; a
 #: scratch script) the kept fits of ModelNet40 pairs (densities, resampling, right or flipped) and of
 #: 7-Scenes partial frames were at most 0.36 spacings; of 3DMatch fragments 0.9–1.9 when right and
@@ -339,6 +340,8 @@ class Verified:
     #: distances broke a tie); near 1 means another pose fits as well (a symmetric shape: the
     #: rotation is ambiguous). ``None`` when every pose agrees with the kept one.
     runner_up: tuple[float, float] | None
+    #: whether :func:`verify`'s ``widen`` rotations were polished and ranked too (a poor fit).
+    widened: bool = False
 
 
 #: A further refinement of poses: ``[K, 4, 4]`` (``target ≈ T·source``) to ``[K, 4, 4]``.
@@ -346,7 +349,7 @@ Refiner = Callable[[np.ndarray], np.ndarray]
 
 
 def verify(source: np.ndarray, target: np.ndarray, rotations: Sequence[np.ndarray], *, steps: int = POLISH_STEPS,
-           max_points: int = 4096, refine: Refiner | None = None) -> Verified:
+           max_points: int = 4096, refine: Refiner | None = None, widen: np.ndarray | None = None) -> Verified:
     """Check the hypotheses ``rotations`` (centroids aligned) on two clouds and keep the best.
 
     With ``steps > 0`` every hypothesis is first refined by :func:`polish` and scored by
@@ -354,35 +357,57 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: Sequence[np.ndarra
     breaking ties (:data:`TIE_RATIO`); with ``steps=0`` the hypotheses are scored as they are, by
     point distances. ``refine`` (with ``steps > 0``; e.g. ICP on every point) refines the polished
     poses further, and the polished and refined poses are ranked together, so it cannot make the
-    kept fit worse. Clouds larger than ``max_points`` are used at every ``⌈N / max_points⌉``-th
-    point (see :func:`select`).
+    kept fit worse. ``widen`` (with ``steps > 0``; e.g. :func:`search_rotations`): more rotations
+    ``[M, 3, 3]``, polished (and refined) and ranked with the rest only when even the kept fit
+    exceeds :data:`SEARCH_FIT` of the target's point spacings (every hypothesis missed, as on a
+    partial scan); :attr:`Verified.widened` says whether they were, and :attr:`Verified.hypothesis`
+    counts them after ``rotations``. Clouds larger than ``max_points`` are used at every
+    ``⌈N / max_points⌉``-th point (see :func:`select`).
 
     >>> rng = np.random.default_rng(0); src = rng.normal(size=(300, 3)) * [3, 2, 1]
     >>> R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
     >>> v = verify(src, src @ R.T + 1.0, [np.eye(3), R])
     >>> v.best, bool(np.allclose(v.rotations[v.best], R)), bool(np.allclose(v.translations[v.best], 1.0))
     (1, True, True)
+    >>> d = rng.normal(size=(1000, 3)); egg = d / np.linalg.norm(d, axis=1, keepdims=True) * [3, 2, 1]
+    >>> egg[:, 0] *= np.where(egg[:, 0] > 0, 2.0, 1.0)  # no symmetry maps x to −x
+    >>> F = np.diag([-1.0, -1.0, 1.0])  # 180° about z
+    >>> v = verify(egg, egg @ F.T, [np.eye(3)], widen=np.stack([np.eye(3), F]))  # I misses: widened
+    >>> v.widened, v.hypothesis, bool(np.allclose(v.rotations[v.best], F))  # the second of widen (index 1 + 1)
+    (True, 2, True)
+    >>> verify(egg, egg @ F.T, [F], widen=np.stack([np.eye(3), F])).widened  # F fits: widen is not needed
+    False
     """
     rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
-    count = len(rotations)
     src, tgt = scored_points(source, max_points), scored_points(target, max_points)
-    if steps > 0:
-        from .refine import estimate_normals
-
-        normals = (estimate_normals(src), estimate_normals(tgt))
-        rotations, translations = polish(src, tgt, rotations, target_normals=normals[1], steps=steps)
-        if refine is not None:
-            poses = np.tile(np.eye(4), (count, 1, 1))  # [K, 4, 4]
-            poses[:, :3, :3], poses[:, :3, 3] = rotations, translations
-            refined = refine(poses)
-            rotations, translations = np.r_[rotations, refined[:, :3, :3]], np.r_[translations, refined[:, :3, 3]]
-    elif refine is not None:
-        raise ValueError("refine needs polished poses (steps > 0)")
-    else:
-        normals = None
+    if steps <= 0:
+        if refine is not None or widen is not None:
+            raise ValueError("refine and widen need polished poses (steps > 0)")
         translations = target.mean(axis=0) - np.einsum("kij,j->ki", rotations, source.mean(axis=0))
-    ranked = rank(src, tgt, rotations, translations, normals=normals, max_points=max_points)
-    return dataclasses.replace(ranked, hypothesis=ranked.best % count)
+        return rank(src, tgt, rotations, translations, max_points=max_points)
+    from .refine import estimate_normals, point_spacing
+
+    normals = (estimate_normals(src), estimate_normals(tgt))
+
+    def prepared(rots: np.ndarray, first: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The polished (and refined) poses of ``rots`` ``[k, 3, 3]``, ``[k, 3]``, and the input each came from."""
+        R, t = polish(src, tgt, rots, target_normals=normals[1], steps=steps)
+        origin = first + np.arange(len(rots))
+        if refine is not None:
+            poses = np.tile(np.eye(4), (len(rots), 1, 1))  # [k, 4, 4]
+            poses[:, :3, :3], poses[:, :3, 3] = R, t
+            refined = refine(poses)
+            R, t, origin = np.r_[R, refined[:, :3, :3]], np.r_[t, refined[:, :3, 3]], np.r_[origin, origin]
+        return R, t, origin
+
+    R, t, origin = prepared(rotations, 0)
+    ranked = rank(src, tgt, R, t, normals=normals, max_points=max_points)
+    widened = widen is not None and len(widen) > 0 and ranked.scores[ranked.best] > SEARCH_FIT * point_spacing(tgt)
+    if widened:  # a poor fit: the extra rotations too, ranked with the poses already polished
+        R2, t2, origin2 = prepared(np.asarray(widen, dtype=np.float64).reshape(-1, 3, 3), len(rotations))
+        R, t, origin = np.r_[R, R2], np.r_[t, t2], np.r_[origin, origin2]
+        ranked = rank(src, tgt, R, t, normals=normals, max_points=max_points)
+    return dataclasses.replace(ranked, hypothesis=int(origin[ranked.best]), widened=widened)
 
 
 def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray, *,

@@ -21,7 +21,6 @@ from .errors import InputError
 from .geometry import check_cloud_rank, matrix_to_quaternion
 from .io import read_points
 from .models import EquivRegModel, load_model
-from .refine import point_spacing
 
 __all__ = ["CloudLike", "RegistrationResult", "register", "register_many", "as_points"]
 
@@ -348,13 +347,12 @@ def register_many(
         def icp(poses: np.ndarray) -> np.ndarray:  # every polished pose, on every point (the clouds prepared once)
             return refine_icp(inputs[slot_input[a]], inputs[slot_input[b]], poses)
 
-        source, target = verified_on[slot_input[a]], verified_on[slot_input[b]]
-        refiner = icp if refine == "icp" else None
-        verified = hypotheses.verify(source, target, cands, steps=steps, refine=refiner)
-        if align == "verify" and steps > 0 and verified.scores[verified.best] > hypotheses.SEARCH_FIT * point_spacing(hypotheses.scored_points(target)):
-            spread = list(hypotheses.search_rotations(axes_s, axes_t))  # a poor fit (a partial scan?): search all rotations
-            cands, names = cands + spread, names + ["search"] * len(spread)
-            verified = hypotheses.verify(source, target, cands, steps=steps, refine=refiner)
+        # a poor fit (a partial scan?): verify searches all rotations too
+        spread = hypotheses.search_rotations(axes_s, axes_t) if align == "verify" and steps > 0 else None
+        verified = hypotheses.verify(verified_on[slot_input[a]], verified_on[slot_input[b]], cands, steps=steps,
+                                     refine=icp if refine == "icp" else None, widen=spread)
+        if verified.widened:
+            cands, names = cands + list(spread), names + ["search"] * len(spread)
         return cands, names, verified
 
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
