@@ -144,6 +144,9 @@ def test_search_finds_a_partial_overlap_that_the_frames_miss(monkeypatch):
     assert default.diagnostics["searched"] and search.diagnostics["hypothesis"] == "search" and _err(search.rotation, R) < 7.0
     # the same hypotheses; the default polishes the extra ones apart (pruned among themselves), so its pose differs a little
     assert _err(default.rotation, R) < 7.0 and _err(default.rotation, search.rotation) < 7.0
+    assert default.diagnostics["hypothesis"] == "search"  # named from the widened hypotheses, started from one of them
+    spread = search_rotations(principal_frames(src)[1], principal_frames(tgt)[1])
+    assert min(_err(np.array(default.diagnostics["global_rotation"]), S) for S in spread) < 1e-9
     for kwargs in ({"refine": "none"}, {"align": "features"}, {"align": "axes"}):  # only refined verify widens
         assert not register(src, tgt, model="init:tiny", **kwargs).diagnostics["searched"]
     assert register(src, tgt, model="init:tiny").to_dict()["searched"] is True
@@ -154,22 +157,30 @@ def test_search_finds_a_partial_overlap_that_the_frames_miss(monkeypatch):
 
 def test_widening_polishes_and_refines_each_hypothesis_once(monkeypatch):
     """A poor fit widens inside ``verify``: the first hypotheses are polished (and refined) once,
-    then only the extra ones; all are ranked together, and the kept one is named in input order."""
+    then only the extra ones; all are ranked together, and the kept one is named in input order.
+    A good fit polishes nothing more."""
     src, tgt, R = _terrain_crops(5)
     frames = frame_rotations(*principal_frames(src), *principal_frames(tgt))
     spread = search_rotations(principal_frames(src)[1], principal_frames(tgt)[1])
+    f, m, j = len(frames), len(spread), 17
     polished, refined, real = [], [], hypotheses.polish
     monkeypatch.setattr(hypotheses, "polish", lambda s, t, rots, **kw: polished.append(len(rots)) or real(s, t, rots, **kw))
 
-    def refine(poses):
+    def refine(poses):  # the extra ones' j-th is "refined" to the truth: it must win, and be named the j-th extra
         refined.append(len(poses))
+        poses = poses.copy()
+        if len(refined) == 2:
+            poses[j, :3, :3], poses[j, :3, 3] = R, 0.3
         return poses
 
     v = verify(src, tgt, frames, refine=refine, widen=spread)
-    assert v.widened and polished == refined == [len(frames), len(spread)]
-    assert len(v.rotations) == 2 * (len(frames) + len(spread)) and v.hypothesis >= len(frames)
-    f, m = len(frames), len(spread)  # poses: frames polished, refined; spread polished, refined
-    assert _err(v.rotations[v.best], R) < 7.0 and v.best >= 2 * f and v.hypothesis == f + (v.best - 2 * f) % m
+    assert v.widened and polished == refined == [f, m] and len(v.rotations) == 2 * (f + m)
+    assert v.best == 2 * f + m + j and v.hypothesis == f + j and _err(v.rotations[v.best], R) < 1e-9
+    polished.clear(), refined.clear()
+    a, b, _ = _noisy_pair(14)  # a good fit
+    frames = frame_rotations(*principal_frames(a), *principal_frames(b))
+    v = verify(a, b, frames, refine=refine, widen=spread)
+    assert not v.widened and polished == refined == [len(frames)] and len(v.rotations) == 2 * len(frames)
     with pytest.raises(ValueError, match="polished"):
         verify(src, tgt, frames, steps=0, widen=spread)
 

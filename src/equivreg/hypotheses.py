@@ -18,7 +18,7 @@ the signs of its axes (four proper rotations) and only where the variances diffe
   right hypothesis (the axes of a shape whose variances are close are off by 10–25°) is scored at
   its converged fit, not beside a flip that happens to fit better unrefined;
 * :func:`verify` — the whole check: (polish,) then :func:`rank`: score, keep the best, say how
-  unique it is.
+  unique it is; on a poor fit, the same for its ``widen`` rotations too (the search), all ranked together.
 
 Every function works in float64 numpy; points are rows, ``target ≈ source @ R.T``.
 """

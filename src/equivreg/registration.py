@@ -347,7 +347,7 @@ def register_many(
         def icp(poses: np.ndarray) -> np.ndarray:  # every polished pose, on every point (the clouds prepared once)
             return refine_icp(inputs[slot_input[a]], inputs[slot_input[b]], poses)
 
-        # a poor fit (a partial scan?): verify searches all rotations too
+        # verify adds the search over all rotations only where the kept fit is poor (a partial scan?)
         spread = hypotheses.search_rotations(axes_s, axes_t) if align == "verify" and steps > 0 else None
         verified = hypotheses.verify(verified_on[slot_input[a]], verified_on[slot_input[b]], cands, steps=steps,
                                      refine=icp if refine == "icp" else None, widen=spread)
