@@ -35,6 +35,15 @@ def asymmetric_cloud(n: int = 300, seed: int = 0) -> np.ndarray:
     return pts
 
 
+def rotated(pts: np.ndarray, seed: int, max_angle: float = 180.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(moved, R, t)``: ``pts`` turned by the paper's protocol, shifted by ``t`` and permuted (seeded)."""
+    from equivreg.geometry import random_rotation
+
+    R = random_rotation(1, max_angle, generator=torch.Generator().manual_seed(seed))[0].numpy()
+    t = np.random.default_rng(seed).uniform(-3, 3, size=3)
+    return (pts @ R.T + t)[np.random.default_rng(seed).permutation(len(pts))], R, t
+
+
 @pytest.fixture
 def cloud() -> np.ndarray:
     return asymmetric_cloud()

@@ -13,7 +13,7 @@ from equivreg.data import procedural_mesh
 from equivreg.geometry import random_rotation, rotation_error_deg
 from equivreg.io import read_points
 
-from .conftest import asymmetric_cloud
+from .conftest import asymmetric_cloud, rotated
 from .test_io import POINT_FORMATS, write_points
 
 JSON_KEYS = {"source", "target", "rotation", "translation", "quaternion", "confidence", "seconds", "hypothesis", "fit", "runner_up", "ambiguous"}
@@ -23,12 +23,6 @@ def run(capsys, *argv):
     code = main(list(argv))
     out, err = capsys.readouterr()
     return code, out, err
-
-
-def rotated(pts, seed, max_angle=180.0):
-    R = random_rotation(1, max_angle, generator=torch.Generator().manual_seed(seed))[0].numpy()
-    t = np.random.default_rng(seed).uniform(-3, 3, size=3)
-    return (pts @ R.T + t)[np.random.default_rng(seed).permutation(len(pts))], R, t
 
 
 def err_deg(R_est, R):
@@ -161,16 +155,17 @@ def test_usage_errors_exit_2(tmp_path, capsys):
         (["register", "--pairs", str(tmp_path / "none.csv")], "no such file"),
         (["register", str(good), str(good), "--pairs", "x.csv"], "not both"),
         (["register", str(good), str(good), "--weights", "nonsense"], "unknown weights"),
-        (["register", str(good), str(good), "--points", "-3"], "--points must be"),
     ]:
         code, _, err = run(capsys, *argv)
         assert code == 2 and message in err, (argv, err)
     (tmp_path / "bad.csv").write_text("a,b\nx,y\n")
     code, _, err = run(capsys, "register", "--pairs", str(tmp_path / "bad.csv"))
     assert code == 2 and "columns 'source' and 'target'" in err
-    with pytest.raises(SystemExit) as info:
-        main(["register", "--points", "many"])
-    assert info.value.code == 2
+    for argv in (["--points", "many"], ["--points", "-3"], ["--seed", "-1"], ["--votes", "0"], ["--batch", "0"]):
+        with pytest.raises(SystemExit) as info:  # argparse: usage and one error line, exit 2
+            main(["register", str(good), str(good), *argv])
+        assert info.value.code == 2
+        assert "Traceback" not in capsys.readouterr().err
 
 
 def test_demo_runs(capsys):

@@ -142,8 +142,69 @@ def test_bad_options():
         register(P, P, model=TINY, sampling="grid", points=50)
     with pytest.raises(InputError, match="precision"):
         register(P, P, model=TINY, precision="float16")
-    with pytest.raises(InputError, match="points must be positive"):
-        register(P, P, model=TINY, points=0)
+    for kwargs, match in [
+        ({"points": 0}, "points must be an integer >= 1"),
+        ({"points": 5}, "points must be at least 21"),
+        ({"batch_size": 0}, "batch_size must be an integer >= 1"),
+        ({"seed": -1}, "seed must be an integer >= 0"),
+        ({"votes": 1.5}, "votes must be an integer >= 1"),
+        ({"device": "cuda:0"} if not torch.cuda.is_available() else {"device": "nonsense"}, "device"),
+        ({"device": "nonsense"}, "is not a torch device"),
+    ]:
+        with pytest.raises(InputError, match=match):
+            register(P, P, model=TINY, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "pairs,match",
+    [
+        ("a.ply", "pairs must be a list of"),
+        (np.zeros((2, 10, 3)), "pairs must be a list of"),
+        ([asymmetric_cloud(50)], r"pairs\[0\] must be a \(source, target\) tuple"),
+        ([("a.ply",)], r"pairs\[0\] must be a \(source, target\) tuple"),
+    ],
+)
+def test_register_many_misuse_is_an_input_error(pairs, match):
+    with pytest.raises(InputError, match=match):
+        register_many(pairs, model=TINY)
+    with pytest.raises(InputError, match="one .source, target. label per pair"):
+        register_many([(asymmetric_cloud(50), asymmetric_cloud(50))], model=TINY, names=[])
+
+
+def test_views_with_any_strides_and_integer_arrays_are_accepted():
+    P = asymmetric_cloud(200)
+    Q, R, _ = rotated_copy(P, 90, seed=3)
+    res = register(P[::-1], Q[:, ::1], model=TINY)
+    assert err_deg(res.rotation, R) < 1e-3
+    with pytest.raises(InputError, match="complex"):
+        register(P.astype(complex), Q, model=TINY)
+    with pytest.raises(InputError, match=r"transposed"):
+        register(P.T, Q, model=TINY)
+
+
+def test_georeferenced_clouds_register():
+    """Survey and LiDAR data: metres of extent at offsets of 1e6-1e7 (the rank check must not call them coincident)."""
+    P = asymmetric_cloud(400, seed=5) * 10.0
+    Q, R, t = rotated_copy(P, 180, seed=6)
+    offset = np.array([5e6, 4e6, 300.0])
+    res = register(P + offset, Q + offset, model=TINY)
+    assert err_deg(res.rotation, R) < 1e-3
+    assert np.abs(res.apply(P + offset) - (P @ R.T + t + offset)).max() < 1e-3
+
+
+def test_coordinates_too_large_to_square_are_refused():
+    with pytest.raises(InputError, match="rescale"):
+        register(asymmetric_cloud(100) * 1e300, asymmetric_cloud(100), model=TINY)
+
+
+def test_clouds_too_large_to_encode_whole_are_refused(monkeypatch):
+    from equivreg import registration
+
+    monkeypatch.setattr(registration, "MAX_ENCODED_POINTS", 150)
+    P = asymmetric_cloud(200)
+    with pytest.raises(InputError, match="200 points to encode whole"):
+        register(P, P, model=TINY, points=None)
+    assert register(P, P, model=TINY, points=100).diagnostics["points"] == [100, 100]
 
 
 def test_public_api_surface():

@@ -6,19 +6,22 @@ Exit status: 0 on success, 2 for bad input (one line on stderr naming the file a
 from __future__ import annotations
 
 import argparse
-import os
 import csv
+import dataclasses
 import json
+import os
 import sys
-import time
 import warnings
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
 from .errors import EquivregError, InputError
+from ._files import atomic_write_text
+from .io import check_readable
 from .models import ENCODER_PRESETS, UntrainedModelWarning, available_weights, load_model
 from .models.model import DEFAULT_WEIGHTS
 
@@ -40,14 +43,34 @@ def _showwarning(message, category, filename, lineno, file=None, line=None) -> N
     _warn(str(message))
 
 
+def _int_at_least(low: int):  # noqa: ANN202
+    """An argparse type: an integer ``>= low`` (argparse turns the error into exit 2 with usage)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        return value
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+SEED = _int_at_least(0)
+
+
 def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default="default", metavar="NAME|PATH", help=WEIGHTS_HELP)
     p.add_argument(
         "--points",
-        type=int,
+        type=_int_at_least(0),
         default=1024,
         metavar="N",
-        help="subsample clouds with more points to N (default 1024, as the paper); 0 uses every point",
+        help="subsample clouds with more points to N (default 1024, as the paper); 0 uses every point "
+        "(up to equivreg.registration.MAX_ENCODED_POINTS)",
     )
     p.add_argument(
         "--sampling",
@@ -55,8 +78,8 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
         default="fps",
         help="subsampling: farthest-point (default; orientation-independent) or random (seeded)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed for random subsampling and mesh surface sampling")
-    p.add_argument("--votes", type=int, default=1, metavar="V",
+    p.add_argument("--seed", type=SEED, default=0, help="seed for random subsampling and mesh surface sampling")
+    p.add_argument("--votes", type=_int_at_least(1), default=1, metavar="V",
                    help="average the features of V subsets of clouds larger than --points (less sampling noise; "
                    "rotated copies are exact only with 1)")
     p.add_argument("--match-points", action=argparse.BooleanOptionalAction, default=True,
@@ -95,13 +118,17 @@ def build_parser() -> argparse.ArgumentParser:
         "away, or null: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (ratio >= 0.9: "
         "then a warning goes to stderr), searched (whether the search set was among the hypotheses).\n"
         "--pairs CSV: header 'source,target'; relative paths are taken from the CSV's folder; "
-        "results print one per line in input order.",
+        "each pair's line prints as soon as its batch is done, in input order (JSON adds the CSV line number as 'line'); "
+        "a row that cannot be registered prints {line, source, target, error} instead and the others go on; the exit "
+        "status is then 2.",
     )
     reg.add_argument("source", nargs="?", help="source cloud or mesh file")
     reg.add_argument("target", nargs="?", help="target cloud or mesh file")
     reg.add_argument("--pairs", metavar="PAIRS.csv", help="register every row of a CSV with columns source,target (batched)")
     reg.add_argument("--output", metavar="ALIGNED.ply", help="write the source, moved onto the target, as a PLY file")
     reg.add_argument("--json", action="store_true", help="print JSON (one object per pair and line) instead of text")
+    reg.add_argument("--batch", type=_int_at_least(1), default=16, metavar="B",
+                     help="--pairs: pairs registered together; each batch's lines print as soon as it is done (default 16)")
     reg.add_argument("--refine", choices=("fast", "icp", "none"), default="fast",
                      help="fast (default): a few point-to-plane ICP steps for every hypothesis on up to --points "
                      "points of each cloud before they are compared; icp: then Open3D ICP on every point from every polished pose, "
@@ -127,10 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
     prep.add_argument("--near-surface", type=int, default=0, metavar="N", help="extra queries near the surface (default 0)")
     prep.add_argument("--padding", type=float, default=0.0, help="bounding-box padding of the normalisation (default 0)")
     prep.add_argument("--resolution", type=int, default=64, help="voxel resolution of the watertight repair (default 64)")
-    prep.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    prep.add_argument("--limit", type=int, default=None, help="only N shapes, evenly spread over the source")
+    prep.add_argument("--workers", type=_int_at_least(1), default=None, help="processes (default: all cores)")
+    prep.add_argument("--limit", type=_int_at_least(1), default=None, help="only N shapes, evenly spread over the source")
     prep.add_argument("--split", default=None, help="only this split (train/test) of sources that have splits")
-    prep.add_argument("--seed", type=int, default=0)
+    prep.add_argument("--seed", type=SEED, default=0)
 
     tr = sub.add_parser(
         "train",
@@ -163,13 +190,13 @@ def build_parser() -> argparse.ArgumentParser:
                        "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; "
                        "equivreg@WEIGHTS runs with other weights (e.g. equivreg@tiny-7scenes)")
     bench.add_argument("--angles", default="0,30,60,90,120,150,180", help="max initial angles (default 0,30,...,180)")
-    bench.add_argument("--limit", type=int, help="shapes / frames / fragment pairs per suite (evenly spread; default all)")
+    bench.add_argument("--limit", type=_int_at_least(1), help="shapes / frames / fragment pairs per suite (evenly spread; default all)")
     bench.add_argument("--weights", default="default", metavar="NAME|PATH", help=WEIGHTS_HELP)
     bench.add_argument("--dataset", default="modelnet40", choices=("modelnet40", "modelnet10"), help="for the modelnet suites")
     bench.add_argument("--json", metavar="OUT", help="write the results as JSON")
     bench.add_argument("--plot", metavar="OUT.png", help="plot error against max angle per method")
     bench.add_argument("--out", default="docs", help="for 'all': where results.md, plots/ and json/ go (default docs)")
-    bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument("--seed", type=SEED, default=0)
 
     demo = sub.add_parser(
         "demo",
@@ -179,31 +206,42 @@ def build_parser() -> argparse.ArgumentParser:
         "the mean rotation error per column.",
     )
     demo.add_argument("--weights", default="default", metavar="NAME|PATH", help=WEIGHTS_HELP)
-    demo.add_argument("--trials", type=int, default=2, help="random rotations per shape and column (default 2)")
-    demo.add_argument("--points", type=int, default=1024, help="points per cloud (default 1024)")
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--trials", type=_int_at_least(1), default=2, help="random rotations per shape and column (default 2)")
+    demo.add_argument("--points", type=_int_at_least(32), default=1024, help="points per cloud (default 1024)")
+    demo.add_argument("--seed", type=SEED, default=0)
     demo.add_argument("--conditions", help="comma-separated: copy, noise, resample (default: copy for untrained "
                       "models, all three for trained ones)")
     return parser
 
 
-def _read_pairs(csv_path: str) -> list[tuple[str, str]]:
+@dataclass(frozen=True)
+class PairRow:
+    """One row of a ``--pairs`` CSV: its line number, the two paths, or why the row cannot be used."""
+
+    line: int
+    source: str
+    target: str
+    error: str | None = None
+
+
+def _read_pairs(csv_path: str) -> list[PairRow]:
+    """The rows of a ``--pairs`` CSV (header ``source,target``); a bad row is kept with its error."""
     path = Path(csv_path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
+    check_readable(path)
     try:
-        with open(path, newline="", encoding="utf-8") as f:
+        with open(path, newline="", encoding="utf-8-sig") as f:
             reader = csv.DictReader(f)
             fields = [c.strip().lower() for c in (reader.fieldnames or [])]
             if "source" not in fields or "target" not in fields:
                 raise InputError(f"{path}: needs a header line with columns 'source' and 'target', got {reader.fieldnames}")
             reader.fieldnames = fields
             rows = []
-            for i, row in enumerate(reader, start=2):
-                src, tgt = (row.get("source") or "").strip(), (row.get("target") or "").strip()
-                if not src or not tgt:
-                    raise InputError(f"{path}: line {i} lacks a source or a target")
-                rows.append(tuple(str(p if Path(p).is_absolute() else path.parent / p) for p in (src, tgt)))
+            for row in reader:
+                line = reader.line_num
+                src, tgt = ((row.get(k) or "").strip() for k in ("source", "target"))
+                src, tgt = (p if not p or Path(p).is_absolute() else str(path.parent / p) for p in (src, tgt))
+                error = None if src and tgt else f"{path}: line {line} lacks a source or a target"
+                rows.append(PairRow(line, src, tgt, error))
     except (UnicodeDecodeError, csv.Error) as exc:
         raise InputError(f"{path}: not a readable CSV file ({exc})") from None
     if not rows:
@@ -230,9 +268,49 @@ def _print_text(res) -> None:  # noqa: ANN001
         print(f"runner-up pose: {runner['angle_deg']:.1f} deg away, fit ratio {runner['fit_ratio']:.3f} (1 = fits as well)")
 
 
-def _cmd_register(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
+def _print_pair_line(res) -> None:  # noqa: ANN001
+    """One tab-separated line per pair of ``--pairs`` (text mode)."""
+    t = "  ".join(f"{v:.6g}" for v in res.translation)
+    print(f"{res.source}\t{res.target}\tangle={res.angle_deg:.3f}deg\ttranslation=[{t}]\tfit={res.diagnostics['fit']:.4g}"
+          f"\tconfidence={res.confidence:.3f}\thypothesis={res.diagnostics['hypothesis']}\tambiguous={str(res.ambiguous).lower()}",
+          flush=True)
 
+
+def _warn_result(res) -> None:  # noqa: ANN001
+    runner = res.diagnostics.get("runner_up")
+    if res.ambiguous:
+        _warn(
+            f"{res.source} -> {res.target}: ambiguous: a pose {runner['angle_deg']:.0f} deg away fits nearly as well "
+            f"(fit ratio {runner['fit_ratio']:.2f}); the shape looks symmetric, so the rotation may be one of several "
+            "that fit equally well"
+        )
+    elif res.confidence < LOW_CONFIDENCE and res.diagnostics.get("hypothesis") == "features":
+        _warn(
+            f"{res.source} -> {res.target}: low confidence {res.confidence:.3f}: the features are nearly rank 1 "
+            "(a symmetric shape or degenerate features), so the rotation may be one of several that fit equally well"
+        )
+
+
+def _check_output(args: argparse.Namespace) -> None:
+    """``--output`` must be a new file or an old output, never one of the inputs."""
+    if not args.output:
+        return
+    out = Path(args.output)
+    for given in (args.source, args.target):
+        if out.exists() and Path(given).exists() and os.path.samefile(out, given):
+            raise InputError(f"{out}: --output would overwrite an input file; choose another name")
+    if out.suffix.lower() != ".ply":
+        raise InputError(f"{out}: --output writes a PLY point cloud; give a name ending in .ply")
+    if not out.parent.is_dir():
+        raise InputError(f"{out}: folder {out.parent} does not exist")
+
+
+def _registration_options(args: argparse.Namespace) -> dict:
+    return {"points": args.points or None, "sampling": args.sampling, "seed": args.seed, "refine": args.refine,
+            "votes": args.votes, "match_points": args.match_points, "align": args.align}
+
+
+def _cmd_register(args: argparse.Namespace) -> int:
     from .io import read_points, write_ply
     from .registration import register_many
 
@@ -240,55 +318,71 @@ def _cmd_register(args: argparse.Namespace) -> int:
         raise InputError("give either SOURCE TARGET or --pairs PAIRS.csv, not both")
     if args.pairs and args.output:
         raise InputError("--output writes one aligned cloud: use it with SOURCE TARGET, not --pairs")
-    if not args.pairs and not (args.source and args.target):
+    if args.pairs:
+        return _register_pairs(args)
+    if not (args.source and args.target):
         raise InputError("register needs SOURCE and TARGET files (or --pairs PAIRS.csv)")
-    if args.points < 0:
-        raise InputError(f"--points must be >= 0, got {args.points}")
-    files = _read_pairs(args.pairs) if args.pairs else [(args.source, args.target)]
-    model = load_model(args.weights)
-    start = time.perf_counter()
-    many = len(files) > 1
-    paths = list(dict.fromkeys(f for pair in files for f in pair))
-    clouds = {p: read_points(p, seed=args.seed) for p in tqdm(paths, desc="reading", unit="file", disable=None if many else True)}
-    results = register_many(
-        [(clouds[s], clouds[t]) for s, t in files],
-        model=model,
-        points=args.points or None,
-        sampling=args.sampling,
-        seed=args.seed,
-        names=files,
-        progress=many,
-        refine=args.refine,
-        votes=args.votes,
-        match_points=args.match_points,
-        align=args.align,
-    )
-    per_pair = (time.perf_counter() - start) / len(files)
-    for res in results:
-        runner = res.diagnostics.get("runner_up")
-        if res.ambiguous:
-            _warn(
-                f"{res.source} -> {res.target}: ambiguous: a pose {runner['angle_deg']:.0f} deg away fits nearly as well "
-                f"(fit ratio {runner['fit_ratio']:.2f}); the shape looks symmetric, so the rotation may be one of several "
-                "that fit equally well"
-            )
-        elif res.confidence < LOW_CONFIDENCE and res.diagnostics.get("hypothesis") == "features":
-            _warn(
-                f"{res.source} -> {res.target}: low confidence {res.confidence:.3f}: the features are nearly rank 1 "
-                "(a symmetric shape or degenerate features), so the rotation may be one of several that fit equally well"
-            )
-        record = res.to_dict() | {"seconds": per_pair}
-        if args.json:
-            print(json.dumps(record))
-        elif len(results) > 1:
-            print(f"{res.source}\t{res.target}\tangle={res.angle_deg:.3f}deg\tconfidence={res.confidence:.3f}")
-        else:
-            _print_text(res)
+    _check_output(args)
+    # inputs first: a bad file is reported at once, before the model is loaded
+    source, target = (read_points(p, seed=args.seed) for p in (args.source, args.target))
+    res = register_many([(source, target)], model=load_model(args.weights), names=[(args.source, args.target)],
+                        **_registration_options(args))[0]
+    _warn_result(res)
+    if args.json:
+        print(json.dumps(res.to_dict()))
+    else:
+        _print_text(res)
     if args.output:
-        write_ply(args.output, results[0].apply(clouds[files[0][0]]))
+        write_ply(args.output, res.apply(source))
         if not args.json:
             print(f"aligned source written to {args.output}")
     return 0
+
+
+def _register_pairs(args: argparse.Namespace) -> int:
+    """``--pairs``: each pair's line printed (and flushed) as soon as its batch is done, in input order;
+    a bad row gives an error line (stdout, with its CSV line number) and a warning, and the rest go on.
+    Exit status 2 at the end if any row failed."""
+    from tqdm import tqdm
+
+    from .io import read_points
+    from .registration import register_many
+
+    rows = _read_pairs(args.pairs)
+    model, failed = None, 0
+    with tqdm(total=len(rows), desc="registering", unit="pair", disable=None) as bar:
+        for start in range(0, len(rows), args.batch):
+            batch, clouds, good = rows[start : start + args.batch], {}, []
+            for row in batch:
+                if row.error is None:
+                    try:
+                        for p in (row.source, row.target):
+                            if p not in clouds:
+                                clouds[p] = read_points(p, seed=args.seed)
+                        good.append(row)
+                    except InputError as exc:
+                        batch[batch.index(row)] = dataclasses.replace(row, error=str(exc))
+            model = model or (load_model(args.weights) if good else None)
+            results = iter(register_many([(clouds[r.source], clouds[r.target]) for r in good], model=model,
+                                         names=[(r.source, r.target) for r in good], **_registration_options(args))
+                           if good else [])
+            for row in batch:
+                if row.error is not None:
+                    failed += 1
+                    _warn(f"{args.pairs}: line {row.line}: {row.error}")
+                    record = {"line": row.line, "source": row.source, "target": row.target, "error": row.error}
+                    print(json.dumps(record) if args.json else f"{row.source}\t{row.target}\terror: {row.error}", flush=True)
+                    continue
+                res = next(results)
+                _warn_result(res)
+                if args.json:
+                    print(json.dumps({"line": row.line} | res.to_dict()), flush=True)
+                else:
+                    _print_pair_line(res)
+            bar.update(len(batch))
+    if failed:
+        _warn(f"{failed} of {len(rows)} pairs failed (their lines say why)")
+    return 2 if failed else 0
 
 
 def _cmd_prepare(args: argparse.Namespace) -> int:
@@ -329,8 +423,6 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
         raise InputError(f"--angles must be numbers separated by commas, got {args.angles!r}") from None
     if any(not 0 <= a <= 180 for a in angles):
         raise InputError("--angles must lie in [0, 180]")
-    if args.limit is not None and args.limit < 1:
-        raise InputError(f"--limit must be positive, got {args.limit}")
     weights = None if args.weights == "default" else args.weights
 
     def one(suite: str) -> dict:
@@ -355,7 +447,7 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
                    ("angles", None if args.angles == "0,30,60,90,120,150,180" else args.angles),
                    ("dataset", None if args.dataset == "modelnet40" else args.dataset), ("seed", args.seed or None))
         command = "equivreg benchmark all" + "".join(f" --{k} {v}" for k, v in options if v)
-        (out / "results.md").write_text(results_page(results, weights=load_model(weights).name, command=command, plots=plots))
+        atomic_write_text(out / "results.md", results_page(results, weights=load_model(weights).name, command=command, plots=plots))
         print(f"results page written to {out / 'results.md'}")
         return 0
     if args.suite not in (*SUITES, "speed"):
@@ -375,8 +467,6 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import format_demo, run_demo
 
-    if args.trials < 1 or args.points < 32:
-        raise InputError("demo needs --trials >= 1 and --points >= 32")
     conditions = tuple(c.strip() for c in args.conditions.split(",")) if args.conditions else None
     model = load_model(args.weights)
     try:
@@ -410,6 +500,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return commands[args.command](args)
     except EquivregError as exc:
         print(f"equivreg: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # stdout closed early (`| head`): stop quietly, and keep Python from complaining at exit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        print("equivreg: error: output closed before everything was written", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("equivreg: interrupted", file=sys.stderr)

@@ -213,8 +213,15 @@ def cloud_singular_values(points: torch.Tensor) -> torch.Tensor:
     return torch.linalg.svdvals(centred.to(torch.float64)) / math.sqrt(points.shape[-2])
 
 
+#: A cloud whose RMS spread is within this many float64 rounding steps of its largest coordinate is
+#: taken as coincident (1e4 ulps: far above the rounding of a centroid, far below any real extent).
+COINCIDENT_ULPS = 1e4
+
+
 def check_cloud_rank(points: torch.Tensor, *, rtol: float = 1e-6, name: str = "point cloud") -> None:
     """Raise :class:`DegenerateInputError` if a cloud ``[N, 3]`` is coincident or collinear (rank < 2).
+
+    Collinear: the second singular value of the centred cloud is below ``rtol`` times the first.
 
     >>> check_cloud_rank(torch.tensor([[0.0, 0, 0], [1, 1, 1], [2, 2, 2]]))
     Traceback (most recent call last):
@@ -222,8 +229,10 @@ def check_cloud_rank(points: torch.Tensor, *, rtol: float = 1e-6, name: str = "p
     equivreg.errors.DegenerateInputError: point cloud: all points are collinear (rank 1): the rotation about that line is undetermined
     """
     s = cloud_singular_values(points)
-    scale = float(points.to(torch.float64).abs().max()) if points.numel() else 0.0
-    if float(s[0]) <= rtol * max(scale, 1e-300):
+    # Coincident means: spread no larger than the rounding of the coordinates themselves. The cloud's own
+    # extent is what matters, so georeferenced clouds (offsets of 1e6-1e7, spreads of metres) pass.
+    magnitude = float(points.to(torch.float64).abs().max()) if points.numel() else 0.0
+    if float(s[0]) <= max(COINCIDENT_ULPS * torch.finfo(torch.float64).eps * magnitude, 1e-300):
         raise DegenerateInputError(f"{name}: all points coincide: no orientation can be estimated")
     if float(s[1]) <= rtol * float(s[0]):
         raise DegenerateInputError(

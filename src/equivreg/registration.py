@@ -22,7 +22,7 @@ from .geometry import check_cloud_rank, matrix_to_quaternion
 from .io import read_points
 from .models import EquivRegModel, load_model
 
-__all__ = ["CloudLike", "RegistrationResult", "register", "register_many", "as_points"]
+__all__ = ["CloudLike", "RegistrationResult", "register", "register_many", "as_points", "MAX_ENCODED_POINTS", "MAX_COORDINATE"]
 
 #: Anything ``register`` accepts as a cloud: a path, an ``[N, 3]`` array or tensor, an Open3D PointCloud.
 CloudLike = Union[str, "os.PathLike[str]", np.ndarray, torch.Tensor, Any]
@@ -107,23 +107,43 @@ def _describe(cloud: CloudLike, default: str) -> str:
     return os.fspath(cloud) if isinstance(cloud, (str, os.PathLike)) else default
 
 
+#: Largest cloud encoded whole (``points=None``): the encoder's edge features grow as N · k · H, and
+#: 65,536 points of the ``tiny`` encoder peak at about 1.2 GB (measured: 8,192 points 0.49 GB,
+#: 32,768 points 0.80 GB of resident memory). Larger clouds must be subsampled (``points``).
+MAX_ENCODED_POINTS = 65_536
+
+#: Largest coordinate magnitude accepted: squared distances of any cloud stay finite in float64.
+MAX_COORDINATE = 1e100
+
+
+def _array_of(cloud: CloudLike, name: str, seed: int) -> np.ndarray:
+    """The raw ``[N, ...]`` float64 array behind any :data:`CloudLike`."""
+    if isinstance(cloud, (str, os.PathLike)):
+        return read_points(cloud, seed=seed)
+    if isinstance(cloud, torch.Tensor):
+        if cloud.is_complex():
+            raise InputError(f"{name}: complex points are not coordinates")
+        return cloud.detach().to("cpu", torch.float64).numpy()
+    if type(cloud).__module__.startswith("open3d") and hasattr(cloud, "points"):
+        return np.asarray(cloud.points, dtype=np.float64)
+    arr = np.asarray(cloud) if isinstance(cloud, np.ndarray) else None
+    if arr is not None and not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
+        raise InputError(f"{name}: an array of {arr.dtype} is not coordinates (need integers or floats)")
+    try:
+        return np.asarray(cloud, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: cannot use a {type(cloud).__name__} as a point cloud") from None
+
+
 def as_points(cloud: CloudLike, name: str, *, min_points: int = 1, seed: int = 0) -> np.ndarray:
-    """Validate and convert any :data:`CloudLike` to ``[N, 3]`` float64.
+    """Validate and convert any :data:`CloudLike` to ``[N, 3]`` float64 (C-contiguous).
 
     Raises :class:`~equivreg.errors.InputError` naming ``name`` for a wrong shape, NaN/Inf, fewer than
-    ``min_points`` points, or collinear/coincident points.
+    ``min_points`` points, coordinates beyond :data:`MAX_COORDINATE`, or collinear/coincident points.
     """
-    if isinstance(cloud, (str, os.PathLike)):
-        pts = read_points(cloud, seed=seed)
-    elif isinstance(cloud, torch.Tensor):
-        pts = cloud.detach().to("cpu", torch.float64).numpy()
-    elif type(cloud).__module__.startswith("open3d") and hasattr(cloud, "points"):
-        pts = np.asarray(cloud.points, dtype=np.float64)
-    else:
-        try:
-            pts = np.asarray(cloud, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise InputError(f"{name}: cannot use a {type(cloud).__name__} as a point cloud") from None
+    pts = np.ascontiguousarray(_array_of(cloud, name, seed), dtype=np.float64)  # views with any strides
+    if pts.ndim == 2 and pts.shape[0] == 3 and pts.shape[1] != 3:
+        raise InputError(f"{name}: expected points as rows [N, 3], got {list(pts.shape)} (transposed? pass cloud.T)")
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise InputError(f"{name}: expected points of shape [N, 3], got {list(pts.shape)}")
     bad = ~np.isfinite(pts).all(axis=1)
@@ -131,8 +151,35 @@ def as_points(cloud: CloudLike, name: str, *, min_points: int = 1, seed: int = 0
         raise InputError(f"{name}: {int(bad.sum())} of {len(pts)} points contain NaN or Inf")
     if len(pts) < min_points:
         raise InputError(f"{name}: {len(pts)} points; the encoder needs at least {min_points} (its neighbours k + 1)")
+    if float(np.abs(pts).max()) > MAX_COORDINATE:
+        raise InputError(f"{name}: coordinates up to {float(np.abs(pts).max()):.3g}: beyond {MAX_COORDINATE:g}, "
+                         "where squared distances overflow; rescale the cloud")
     check_cloud_rank(torch.from_numpy(pts), name=name)
     return pts
+
+
+def _check_options(pairs: object, points: int | None, batch_size: int, seed: int, votes: int, device: str | torch.device,
+                   names: Sequence[tuple[str, str]] | None) -> torch.device:
+    """Refuse misuse of :func:`register_many` with one clear :class:`InputError`; returns the device."""
+    if isinstance(pairs, (str, os.PathLike, np.ndarray, torch.Tensor)) or not isinstance(pairs, Sequence):
+        raise InputError(f"pairs must be a list of (source, target) tuples, got a {type(pairs).__name__}")
+    for i, pair in enumerate(pairs):
+        if isinstance(pair, (str, bytes)) or not isinstance(pair, Sequence) or len(pair) != 2:
+            raise InputError(f"pairs[{i}] must be a (source, target) tuple, got {type(pair).__name__}")
+    if names is not None and (len(names) != len(pairs) or any(len(n) != 2 for n in names)):
+        raise InputError(f"names must hold one (source, target) label per pair: {len(pairs)} pairs, {len(names)} names")
+    for label, value, low in (("points", points, 1), ("batch_size", batch_size, 1), ("seed", seed, 0), ("votes", votes, 1)):
+        if value is None and label == "points":
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise InputError(f"{label} must be an integer >= {low}, got {value!r}")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise InputError(f"device {device!r} is not a torch device (e.g. 'cpu', 'cuda', 'cuda:1')") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"device {device!r}: CUDA is not available on this machine (torch {torch.__version__}); use 'cpu'")
+    return dev
 
 
 def _subsample(points: np.ndarray, n: int | None, sampling: str, rng: np.random.Generator) -> np.ndarray:
@@ -221,12 +268,9 @@ def register_many(
     "angle_deg"}`` of the best pose at least :data:`~equivreg.hypotheses.DISTINCT_DEG` away, or
     ``None``: a ratio near 1 means another pose fits as well — a symmetric shape).
     """
+    device = _check_options(pairs, points, batch_size, seed, votes, device, names)
     if not isinstance(model, EquivRegModel):
         model = load_model(model)
-    if points is not None and points < 1:
-        raise InputError(f"points must be positive, got {points}")
-    if votes < 1:
-        raise InputError(f"votes must be >= 1, got {votes}")
     if align not in ("verify", "features", "axes", "search"):
         raise InputError(f"align must be 'verify', 'features', 'axes' or 'search', got {align!r}")
     refine = "none" if refine is None else refine
@@ -239,6 +283,8 @@ def register_many(
         raise InputError(f"precision must be 'auto', 'float32' or 'float64', got {precision!r}")
     model = model.to(device=device, dtype=dtype).eval()
     min_points = model.encoder_config.k + 1
+    if points is not None and points < min_points:
+        raise InputError(f"points must be at least {min_points} for model {model.name!r} (its neighbours k + 1), got {points}")
     rng = np.random.default_rng(seed)
     start = time.perf_counter()
 
@@ -275,6 +321,9 @@ def register_many(
         ends = []
         for inp in (a, b):
             count = n if n is not None and len(inputs[inp]) > n else None
+            if count is None and len(inputs[inp]) > MAX_ENCODED_POINTS:
+                raise InputError(f"{labels[len(pair_slots)][inp == b]}: {len(inputs[inp])} points to encode whole (points=None); "
+                                 f"at most {MAX_ENCODED_POINTS} are (memory): subsample with points=N (CLI: --points N)")
             if (inp, count) not in slots:
                 pts = inputs[inp]
                 slots[(inp, count)] = len(clouds)

@@ -61,7 +61,10 @@ class Case:
 def data_root() -> Path:
     """``$EQUIVREG_DATA`` or ``../shared/data`` beside the repository (or the working directory)."""
     if os.environ.get("EQUIVREG_DATA"):
-        return Path(os.environ["EQUIVREG_DATA"])
+        root = Path(os.environ["EQUIVREG_DATA"])
+        if not root.is_dir():
+            raise InputError(f"EQUIVREG_DATA={root}: no such folder (it should hold modelnet40_normal_resampled_subset etc.)")
+        return root
     for base in (Path.cwd(), Path(__file__).resolve().parents[3]):
         if (base / ".." / "shared" / "data").is_dir():
             return (base / ".." / "shared" / "data").resolve()

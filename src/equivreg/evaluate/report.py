@@ -11,6 +11,8 @@ from typing import Any
 
 import torch
 
+from .._files import atomic_path, atomic_write_text
+
 __all__ = ["QUOTED", "format_suite", "format_speed", "format_quoted", "write_json", "plot_suite", "results_page"]
 
 #: Published numbers of the paper (mean rotation error in degrees, max angle 0, 30, ..., 180), QUOTED:
@@ -110,7 +112,8 @@ def format_quoted(suite: str) -> str:
 
 
 def write_json(res: dict[str, Any], path: str | Path) -> None:
-    Path(path).write_text(json.dumps(res, indent=2))
+    """Write a suite's results as JSON, atomically (a killed run leaves the old file)."""
+    atomic_write_text(path, json.dumps(res, indent=2))
 
 
 def plot_suite(res: dict[str, Any], path: str | Path) -> None:
@@ -134,7 +137,8 @@ def plot_suite(res: dict[str, Any], path: str | Path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    fig.savefig(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp)
     plt.close(fig)
 
 
