@@ -7,7 +7,7 @@ the shipped default weights and ``register``'s defaults, it reports per suite:
 
 * the mean and median rotation error, and the pairs off by more than 10°;
 * ``flagged``: results with ``ambiguous`` set (another pose fits nearly as well, see
-  :data:`equivreg.hypotheses.AMBIGUOUS_RATIO`), how many of the > 10° errors they catch, and the
+  :data:`equivreg.registration.defaults.AMBIGUOUS_RATIO`), how many of the > 10° errors they catch, and the
   mean error of the results that are not flagged — what a caller who rejects flagged results gets;
 * ``undecidable``: > 10° errors where ``verify`` itself, given the returned pose and the true one
   (both polished again from there, its own scores and tie rule), still keeps the returned pose: the
@@ -24,14 +24,13 @@ import warnings
 
 import numpy as np
 
-from equivreg import hypotheses
-from equivreg.data.sampling import farthest_point_sample
+from equivreg.cloud import farthest_point_sample
 from equivreg.evaluate.benchmark import ANGLES, make_cases
 from equivreg.evaluate.metrics import rotation_errors
-from equivreg.registration import register_many
+from equivreg.registration import defaults, register_many, verify
 
 
-POINTS = 1024  # register's default
+POINTS = defaults.POINTS  # register's default
 
 
 def _verified_on(points: np.ndarray) -> np.ndarray:
@@ -50,7 +49,7 @@ def run(suite: str, dataset: str, limit: int | None) -> dict:
         if err[i] <= 10.0:
             continue
         src, tgt = _verified_on(case.pair.source), _verified_on(case.pair.target)
-        undecidable[i] = hypotheses.verify(src, tgt, [res.rotation, case.pair.rotation]).best == 0
+        undecidable[i] = verify(src, tgt, np.stack([res.rotation, case.pair.rotation])).best == 0
     wrong = err > 10.0
     return {
         "suite": suite, "dataset": label, "pairs": len(cases), "mean_deg": float(err.mean()), "median_deg": float(np.median(err)),

@@ -16,7 +16,8 @@ from equivreg.io import read_points
 from .conftest import asymmetric_cloud, rotated
 from .test_io import POINT_FORMATS, write_points
 
-JSON_KEYS = {"source", "target", "rotation", "translation", "quaternion", "confidence", "seconds", "hypothesis", "fit", "runner_up", "ambiguous"}
+JSON_KEYS = {"source", "target", "transformation", "rotation", "translation", "quaternion", "fitness", "inlier_rmse", "seconds",
+             "hypothesis", "fit", "runner_up", "ambiguous"}
 
 
 def run(capsys, *argv):
@@ -62,7 +63,7 @@ def test_text_output_and_aligned_ply(tmp_path, capsys):
     out_ply = tmp_path / "aligned.ply"
     code, out, err = run(capsys, "register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--weights", "init:tiny", "--output", str(out_ply))
     assert code == 0, err
-    assert "rotation R" in out and "confidence" in out and f"written to {out_ply}" in out
+    assert "rotation R" in out and "fitness" in out and f"written to {out_ply}" in out
     aligned = read_points(out_ply)
     assert np.abs(aligned - (P @ R.T + t)).max() < 1e-5
 
@@ -89,7 +90,7 @@ def test_pairs_csv_keeps_input_order(tmp_path, capsys):
     for rec, (R, t) in zip(records, truth):
         assert err_deg(rec["rotation"], R) < 1e-3 and np.abs(np.asarray(rec["translation"]) - t).max() < 1e-4
     code, out, _ = run(capsys, "register", "--pairs", str(csv_path), "--weights", "init:tiny")
-    assert code == 0 and len(out.splitlines()) == 4 and "confidence=" in out
+    assert code == 0 and len(out.splitlines()) == 4 and "fitness=" in out
 
 
 def test_rotated_copies_of_real_shapes(tmp_path, capsys, shared_data):
@@ -123,7 +124,7 @@ def bad_inputs(tmp_path):
     cases["empty"] = (tmp_path / "empty.ply", "the file is empty")
     (tmp_path / "garbage.ply").write_bytes(b"ply\ngarbage\x00\xff")
     cases["unreadable"] = (tmp_path / "garbage.ply", "cannot read PLY")
-    np.save(tmp_path / "nan.npy", np.r_[asymmetric_cloud(50), [[np.nan, 1, 2]]])
+    np.save(tmp_path / "nan.npy", np.full((50, 3), np.nan))  # rows with NaN are dropped (with a warning): here all of them
     cases["nan"] = (tmp_path / "nan.npy", "NaN or Inf")
     np.save(tmp_path / "few.npy", asymmetric_cloud(10))
     cases["too few"] = (tmp_path / "few.npy", "10 points; the encoder needs at least 21")

@@ -51,7 +51,7 @@ def test_a_bad_pair_is_reported_with_its_line_and_the_others_still_register(tmp_
     assert f"{csv_path}: line 4:" in err and "1 of 4 pairs failed" in err
     code, out, _ = run(capsys, "register", "--pairs", str(csv_path), "--weights", "init:tiny")
     lines = out.splitlines()
-    assert code == 2 and len(lines) == 4 and "error:" in lines[2] and "angle=" in lines[0] and "fit=" in lines[3]
+    assert code == 2 and len(lines) == 4 and "error:" in lines[2] and "angle=" in lines[0] and "fitness=" in lines[3]
 
 
 def test_killed_pairs_run_leaves_only_complete_lines(tmp_path):

@@ -7,14 +7,15 @@ Typical use::
 
     import equivreg
     result = equivreg.register("source.ply", "target.ply")  # paths, arrays, tensors, Open3D clouds
-    result.rotation, result.translation  # target ≈ source @ rotation.T + translation
-    result.confidence  # low for symmetric shapes: the rotation is then not unique
+    result.transformation  # [4, 4]: target ≈ source @ rotation.T + translation
+    result.fitness, result.inlier_rmse  # Open3D's: overlap fraction and inlier RMS distance
+    result.ambiguous  # another pose fits nearly as well (a symmetric shape)
 """
 
 from .errors import CheckpointError, DegenerateInputError, EquivregError, InputError
 from .io import read_points, write_ply
 from .models import EquivRegModel, UntrainedModelWarning, available_weights, load_model
-from .registration import CloudLike, RegistrationResult, register, register_many
+from .registration import CloudLike, RegistrationOptions, RegistrationResult, register, register_many
 
 __version__ = "0.1.0"
 
@@ -25,6 +26,7 @@ __all__ = [
     "EquivregError",
     "CheckpointError",
     "InputError",
+    "RegistrationOptions",
     "RegistrationResult",
     "UntrainedModelWarning",
     "available_weights",

@@ -25,8 +25,6 @@ from .io import check_readable
 from .models import ENCODER_PRESETS, UntrainedModelWarning, available_weights, load_model
 from .models.model import DEFAULT_WEIGHTS
 
-LOW_CONFIDENCE = 0.02
-
 WEIGHTS_HELP = (
     "weights to use: a checkpoint path, 'default' (now %s), a shipped name (%s), or 'init:PRESET' for the "
     "seeded untrained encoder of a preset (%s)"
@@ -70,7 +68,7 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
         default=1024,
         metavar="N",
         help="subsample clouds with more points to N (default 1024, as the paper); 0 uses every point "
-        "(up to equivreg.registration.MAX_ENCODED_POINTS)",
+        "(up to equivreg.registration.defaults.MAX_ENCODED_POINTS)",
     )
     p.add_argument(
         "--sampling",
@@ -112,7 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
         "pose (--refine fast, icp) or aligns the centroids (--refine none; exact for fully overlapping clouds).",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="JSON keys: source, target, rotation (3x3, row-major, target ≈ R·source), translation, "
-        "quaternion (w, x, y, z), confidence, residual, singular_values, seconds, hypothesis (features, axes or search: "
+        "transformation (4x4, row-major), quaternion (w, x, y, z), fitness (fraction of source points within inlier_threshold "
+        "of the target after the transform, as Open3D's), inlier_rmse, feature_conditioning (of the learned features; not a "
+        "confidence), residual, singular_values, seconds, points, hypothesis (features, axes or search: "
         "which rotation --align kept), fit (its trimmed mean point-to-plane distance, input units; nearest-neighbour "
         "distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least 10 deg "
         "away, or null: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (ratio >= 0.9: "
@@ -250,44 +250,40 @@ def _read_pairs(csv_path: str) -> list[PairRow]:
 
 
 def _print_text(res) -> None:  # noqa: ANN001
+    d = res.diagnostics
     R = np.asarray(res.rotation)
-    print(f"source: {res.source}  ({res.diagnostics['points'][0]} points used)")
-    print(f"target: {res.target}  ({res.diagnostics['points'][1]} points used)")
+    print(f"source: {res.source}  ({d.points[0]} points used)")
+    print(f"target: {res.target}  ({d.points[1]} points used)")
     print("rotation R (target ≈ R·source + t):")
     for row in R:
         print("  [" + "  ".join(f"{v: .9f}" for v in row) + "]")
     print("translation t: [" + "  ".join(f"{v: .9g}" for v in res.translation) + "]")
     q = res.quaternion
     print(f"rotation angle: {res.angle_deg:.4f} deg   quaternion (w, x, y, z): [{q[0]:.9f}, {q[1]:.9f}, {q[2]:.9f}, {q[3]:.9f}]")
-    print(f"confidence: {res.confidence:.3f}   feature residual: {res.residual:.2e}   time: {res.seconds:.3f} s")
-    kind = "nearest-neighbour" if res.diagnostics.get("refine") == "none" else "point-to-plane"
-    print(f"hypothesis kept: {res.diagnostics['hypothesis']} ({res.diagnostics['align']}, refine {res.diagnostics['refine']})"
-          f"   fit (mean {kind} distance): {res.diagnostics['fit']:.4g}")
-    runner = res.diagnostics.get("runner_up")
-    if runner is not None:
-        print(f"runner-up pose: {runner['angle_deg']:.1f} deg away, fit ratio {runner['fit_ratio']:.3f} (1 = fits as well)")
+    print(f"fitness: {res.fitness:.3f} (source points within {res.inlier_threshold:.4g} of the target)   "
+          f"inlier RMSE: {res.inlier_rmse:.4g}   time: {res.seconds:.3f} s")
+    kind = "nearest-neighbour" if d.refine.value == "none" else "point-to-plane"
+    print(f"hypothesis kept: {d.hypothesis} ({d.align.value}, refine {d.refine.value})   fit (mean {kind} distance): {d.fit:.4g}")
+    if d.runner_up is not None:
+        print(f"runner-up pose: {d.runner_up.angle_deg:.1f} deg away, fit ratio {d.runner_up.fit_ratio:.3f} (1 = fits as well)")
+    print(f"features: conditioning {res.feature_conditioning:.3f}, residual {res.residual:.2e}")
 
 
 def _print_pair_line(res) -> None:  # noqa: ANN001
     """One tab-separated line per pair of ``--pairs`` (text mode)."""
     t = "  ".join(f"{v:.6g}" for v in res.translation)
-    print(f"{res.source}\t{res.target}\tangle={res.angle_deg:.3f}deg\ttranslation=[{t}]\tfit={res.diagnostics['fit']:.4g}"
-          f"\tconfidence={res.confidence:.3f}\thypothesis={res.diagnostics['hypothesis']}\tambiguous={str(res.ambiguous).lower()}",
+    print(f"{res.source}\t{res.target}\tangle={res.angle_deg:.3f}deg\ttranslation=[{t}]\tfitness={res.fitness:.3f}"
+          f"\tinlier_rmse={res.inlier_rmse:.4g}\thypothesis={res.diagnostics.hypothesis}\tambiguous={str(res.ambiguous).lower()}",
           flush=True)
 
 
 def _warn_result(res) -> None:  # noqa: ANN001
-    runner = res.diagnostics.get("runner_up")
+    runner = res.diagnostics.runner_up
     if res.ambiguous:
         _warn(
-            f"{res.source} -> {res.target}: ambiguous: a pose {runner['angle_deg']:.0f} deg away fits nearly as well "
-            f"(fit ratio {runner['fit_ratio']:.2f}); the shape looks symmetric, so the rotation may be one of several "
+            f"{res.source} -> {res.target}: ambiguous: a pose {runner.angle_deg:.0f} deg away fits nearly as well "
+            f"(fit ratio {runner.fit_ratio:.2f}); the shape looks symmetric, so the rotation may be one of several "
             "that fit equally well"
-        )
-    elif res.confidence < LOW_CONFIDENCE and res.diagnostics.get("hypothesis") == "features":
-        _warn(
-            f"{res.source} -> {res.target}: low confidence {res.confidence:.3f}: the features are nearly rank 1 "
-            "(a symmetric shape or degenerate features), so the rotation may be one of several that fit equally well"
         )
 
 

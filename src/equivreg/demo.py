@@ -34,7 +34,7 @@ class DemoResult:
     conditions: tuple[str, ...]
     errors_deg: np.ndarray  # [conditions, shapes, angles, trials]
     translation_errors: np.ndarray  # [conditions, shapes, angles, trials]
-    confidence: np.ndarray  # [conditions, shapes, angles, trials]
+    fitness: np.ndarray  # [conditions, shapes, angles, trials]
     seconds_per_pair: float
 
 
@@ -74,7 +74,7 @@ def run_demo(
     R_gt = torch.from_numpy(np.stack([R for R, _ in truth]))
     errors = rotation_error_deg(R_est, R_gt).numpy().reshape(shape_)
     t_err = np.array([np.linalg.norm(r.translation - t) for r, (_, t) in zip(results, truth)]).reshape(shape_)
-    conf = np.array([r.confidence for r in results]).reshape(shape_)
+    fit = np.array([r.fitness for r in results]).reshape(shape_)
     return DemoResult(
         model=model.name,
         trained=model.trained,
@@ -85,7 +85,7 @@ def run_demo(
         conditions=tuple(conditions),
         errors_deg=errors,
         translation_errors=t_err,
-        confidence=conf,
+        fitness=fit,
         seconds_per_pair=results[0].seconds,
     )
 
@@ -117,7 +117,7 @@ def format_demo(res: DemoResult) -> str:
             f"rotated copies: worst rotation error {res.errors_deg[copies].max():.2e} deg, "
             f"worst translation error {res.translation_errors[copies].max():.2e}"
         )
-    lines.append(f"mean confidence {res.confidence.mean():.3f}; {res.seconds_per_pair * 1e3:.1f} ms per pair (batched)")
+    lines.append(f"mean fitness {res.fitness.mean():.3f}; {res.seconds_per_pair * 1e3:.1f} ms per pair (batched)")
     if not res.trained:
         lines.append("(an untrained model is exact for rotated copies only: noisy or resampled clouds need trained weights)")
     return "\n".join(lines)

@@ -142,7 +142,7 @@ def test_epoch_batches_shard_ranks_and_resume():
 
 
 def test_fps_sampling_matches_inference_and_cuts_consistently(procedural):
-    from equivreg.data.sampling import farthest_point_sample
+    from equivreg.cloud import farthest_point_sample
 
     samples = OccupancySamples(procedural, n_points=200, n_queries=16, noise=0.0, seed=4, fps=True)
     s = samples[0]

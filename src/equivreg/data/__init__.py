@@ -18,7 +18,7 @@ from .perturb import (
     virtual_view_pair,
 )
 from .prepare import PrepareConfig, PrepareReport, prepare
-from .sampling import farthest_point_sample, normalize_cloud, random_sample
+from ..cloud import farthest_point_sample, normalize_cloud, random_sample
 from .scanner import VirtualScanner, view_pair, viewpoints
 from .scans import FragmentPair, FramePair, SevenScenesSequence, ThreeDMatchScene
 from .shapes import SHAPE_FAMILIES, ProceduralShape, procedural_mesh, procedural_points, procedural_shape

@@ -4,7 +4,7 @@
 twice the count), so that the encoder sees the same point density in training and at inference.
 Every sample is a pure function of ``(seed, epoch, index)``, so runs are reproducible whatever the
 number of worker processes. Clouds are normalised exactly as at inference
-(:func:`~equivreg.data.sampling.normalize_cloud`: centroid at 0, RMS radius 0.5) and the queries
+(:func:`~equivreg.cloud.normalize_cloud`: centroid at 0, RMS radius 0.5) and the queries
 follow the same transform, so occupancy labels stay valid. Batches draw their point counts at random
 (:class:`RandomCounts`), since a batch needs one count per tensor.
 """
@@ -20,7 +20,7 @@ from torch.utils.data import DataLoader, Dataset
 from ..errors import InputError
 from .datasets import ShapeDataset
 from .perturb import rotation_by_protocol
-from .sampling import CANONICAL_RMS_RADIUS, farthest_point_sample, normalize_cloud
+from ..cloud import CANONICAL_RMS_RADIUS, farthest_point_sample, normalize_cloud
 
 __all__ = ["OccupancySamples", "PairSamples", "ScanPairSamples", "EpochBatches", "RandomCounts", "make_loader"]
 

@@ -20,7 +20,7 @@ import torch
 
 from ..errors import InputError
 from ..geometry import random_rotation, uniform_rotation
-from .sampling import random_sample
+from ..cloud import random_sample
 
 __all__ = [
     "Perturbation",

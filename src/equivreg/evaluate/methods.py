@@ -2,7 +2,7 @@
 
 Every method maps ``(source [N, 3], target [M, 3])`` to a 4x4 transform with target ≈ T·source.
 Parameters of the classical methods are set once from the target's point spacing ``d̄``
-(:func:`~equivreg.refine.point_spacing`), so one setting fits ModelNet shapes and metric scans alike
+(:func:`~equivreg.cloud.point_spacing`), so one setting fits ModelNet shapes and metric scans alike
 (tuned once on ModelNet40 noisy copies at 180°, then frozen):
 
 ==================  ==========================================================================
@@ -37,8 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..hypotheses import principal_frames
-from ..refine import icp, point_spacing, refine_icp
+from ..cloud import point_spacing, principal_frames
+from ..registration.refine import icp, refine_icp
 
 __all__ = ["Method", "METHODS", "DEFAULT_METHODS", "run_method"]
 

@@ -8,7 +8,7 @@ from equivreg.data import procedural_points
 from equivreg.demo import DEMO_ANGLES
 from equivreg.geometry import matrix_to_quaternion, random_rotation, rotation_error_deg
 
-from .conftest import asymmetric_cloud
+from ..conftest import asymmetric_cloud
 
 TINY = "init:tiny"
 
@@ -50,7 +50,7 @@ def test_subsampling_keeps_rotated_copies_exact():
     P = asymmetric_cloud(3000, seed=1)
     Q, R, t = rotated_copy(P, 180, seed=2)
     res = register(P, Q, model=TINY, points=512)
-    assert res.diagnostics["points"] == [512, 512]
+    assert res.diagnostics.points == (512, 512)
     assert err_deg(res.rotation, R) < 1e-6
     assert np.abs(res.translation - t).max() < 1e-9  # centroids of every point, not of the subsample
     # random subsets differ, so do their features (the principal axes, of every point, would not)
@@ -68,9 +68,11 @@ def test_result_object():
     assert np.allclose(res.quaternion, matrix_to_quaternion(torch.from_numpy(R)).numpy(), atol=1e-6)
     assert res.angle_deg == pytest.approx(err_deg(R, np.eye(3)), abs=1e-5)
     d = res.to_dict()
-    assert set(d) >= {"source", "target", "rotation", "translation", "quaternion", "confidence", "seconds"}
-    assert d["source"] == "source" and d["target"] == "target"
-    assert 0.0 < res.confidence <= 1.0 and res.residual < 1e-8 and res.seconds > 0
+    assert set(d) >= {"source", "target", "transformation", "rotation", "translation", "quaternion", "fitness", "inlier_rmse", "seconds"}
+    assert d["source"] == "source" and d["target"] == "target" and np.allclose(d["transformation"], res.transformation)
+    assert 0.0 < res.feature_conditioning <= 1.0 and res.residual < 1e-8 and res.seconds > 0
+    assert res.fitness == 1.0 and res.inlier_rmse < 1e-6 and res.inlier_threshold > 0  # a rotated copy overlaps whole
+    assert res.transformation is not res.transform and np.array_equal(res.transformation, res.transform)
 
 
 def test_accepts_numpy_torch_open3d_and_paths(tmp_path):
@@ -105,7 +107,7 @@ def test_batched_equals_one_by_one_and_keeps_order():
     assert register_many([], model=TINY) == []
 
 
-def test_symmetric_shapes_get_low_confidence():
+def test_symmetric_shapes_get_low_feature_conditioning():
     # 64-fold rotational symmetry about z: equivariant features must lie on the axis (rank 1)
     ang = np.linspace(0, 2 * np.pi, 64, endpoint=False)
     ring = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1)
@@ -114,7 +116,7 @@ def test_symmetric_shapes_get_low_confidence():
     symmetric = register(prism, Q, model=TINY, points=None)
     P = asymmetric_cloud(192)
     asym = register(P, rotated_copy(P, 180, seed=8)[0], model=TINY)
-    assert symmetric.confidence < 1e-3 < 0.05 < asym.confidence
+    assert symmetric.feature_conditioning < 1e-3 < 0.05 < asym.feature_conditioning
 
 
 @pytest.mark.parametrize(
@@ -198,13 +200,13 @@ def test_coordinates_too_large_to_square_are_refused():
 
 
 def test_clouds_too_large_to_encode_whole_are_refused(monkeypatch):
-    from equivreg import registration
+    from equivreg.registration import defaults
 
-    monkeypatch.setattr(registration, "MAX_ENCODED_POINTS", 150)
+    monkeypatch.setattr(defaults, "MAX_ENCODED_POINTS", 150)
     P = asymmetric_cloud(200)
     with pytest.raises(InputError, match="200 points to encode whole"):
         register(P, P, model=TINY, points=None)
-    assert register(P, P, model=TINY, points=100).diagnostics["points"] == [100, 100]
+    assert register(P, P, model=TINY, points=100).diagnostics.points == (100, 100)
 
 
 def test_public_api_surface():
@@ -216,13 +218,13 @@ def test_votes_average_subset_features():
     P = procedural_points("mug", seed=2, n=3000)
     Q, R, _ = rotated_copy(P, 180, seed=3)
     one = register(P, Q, model=TINY, points=256)
-    assert err_deg(one.rotation, R) < 1e-6 and one.diagnostics["votes"] == [1, 1]
+    assert err_deg(one.rotation, R) < 1e-6 and one.diagnostics.votes == (1, 1)
     many = register(P, Q, model=TINY, points=256, votes=4, align="features")
     again = register(P, Q, model=TINY, points=256, votes=4, align="features")
-    assert many.diagnostics["votes"] == [4, 4] and np.array_equal(many.rotation, again.rotation)  # seeded
+    assert many.diagnostics.votes == (4, 4) and np.array_equal(many.rotation, again.rotation)  # seeded
     assert not np.allclose(many.rotation, one.rotation)  # other subsets entered the average
     small = register(P[:200], Q[:200], model=TINY, points=256, votes=4)  # nothing to subsample: one vote
-    assert small.diagnostics["votes"] == [1, 1]
+    assert small.diagnostics.votes == (1, 1)
     with pytest.raises(InputError, match="votes"):
         register(P, Q, model=TINY, votes=0)
 
@@ -232,30 +234,30 @@ def test_match_points_samples_both_clouds_to_one_count():
     Q, R, _ = rotated_copy(P, 120, seed=5)
     sparse = Q[np.random.default_rng(0).permutation(len(Q))[:300]]
     matched = register_many([(P, sparse), (P, Q)], model=TINY, points=512)
-    assert matched[0].diagnostics["points"] == [300, 300]  # the denser cloud is sampled to the sparser's count
-    assert matched[1].diagnostics["points"] == [512, 512]
+    assert matched[0].diagnostics.points == (300, 300)  # the denser cloud is sampled to the sparser's count
+    assert matched[1].diagnostics.points == (512, 512)
     assert err_deg(matched[1].rotation, R) < 1e-6  # rotated copies stay exact
     plain = register(P, sparse, model=TINY, points=512, match_points=False)
-    assert plain.diagnostics["points"] == [512, 300]
+    assert plain.diagnostics.points == (512, 300)
 
 
 def test_verification_sees_the_denser_cloud_at_its_own_count(monkeypatch):
     """The encoder sees both clouds at the sparser one's count; the verification of the hypotheses
     sees each at up to ``points`` points (the denser keeps its resolution)."""
-    from equivreg import hypotheses
+    from equivreg.registration import pipeline
 
-    sizes, verify = [], hypotheses.verify
+    sizes, verify = [], pipeline.verify
 
     def spy(source, target, rotations, **kwargs):
         sizes.append((len(source), len(target)))
         return verify(source, target, rotations, **kwargs)
 
-    monkeypatch.setattr(hypotheses, "verify", spy)
+    monkeypatch.setattr(pipeline, "verify", spy)
     P = procedural_points("box-stack", seed=4, n=1024)
     Q, R, _ = rotated_copy(P, 120, seed=5)
     sparse = Q[np.random.default_rng(0).permutation(len(Q))[:300]]
     results = register_many([(P, sparse), (P, Q)], model=TINY, points=512)
-    assert [r.diagnostics["points"] for r in results] == [[300, 300], [512, 512]]
+    assert [r.diagnostics.points for r in results] == [(300, 300), (512, 512)]
     assert sorted(sizes) == [(512, 300), (512, 512)]  # pairs are verified in threads: any order
     assert err_deg(results[1].rotation, R) < 1e-6 and err_deg(results[0].rotation, R) < 2.0
     sizes.clear()  # alone, the denser cloud's 512 points are sampled for the verification only

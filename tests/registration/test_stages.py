@@ -2,27 +2,16 @@ import numpy as np
 import pytest
 import torch
 
-from equivreg import InputError, hypotheses, register
+from equivreg import InputError, register
+from equivreg.cloud import estimate_normals, point_spacing, principal_frames, relative_gap
+from equivreg.registration import defaults, pipeline, scoring, verification
 from equivreg.geometry import random_rotation, rotation_error_deg
-from equivreg.hypotheses import (
-    MIN_GAP,
-    SPIN_GAP,
-    SPINS,
-    alignment_score,
-    axes_rotations,
-    feature_signed_axes,
-    frame_rotations,
-    search_rotations,
-    polish,
-    principal_frames,
-    relative_gap,
-    select,
-    verify,
-)
-from equivreg.refine import estimate_normals
+from equivreg.registration import alignment_score, feature_signed_axes, frame_rotations, polish, search_rotations, select, verify
+from equivreg.registration.defaults import MIN_GAP, SPIN_GAP, SPINS
+from equivreg.registration.hypotheses import axes_rotations
 from scipy.spatial.transform import Rotation
 
-from .conftest import asymmetric_cloud
+from ..conftest import asymmetric_cloud
 
 
 def _rotation(seed: int) -> np.ndarray:
@@ -116,9 +105,9 @@ def test_search_is_equivariant_and_keeps_the_best_fit():
     S = _rotation(15)
     res = register(src, tgt, model="init:tiny", align="search")
     turned = register(src, tgt @ S.T, model="init:tiny", align="search")
-    assert res.diagnostics["align"] == "search" and res.diagnostics["hypothesis"] in ("features", "axes", "search")
+    assert res.diagnostics.align == "search" and res.diagnostics.hypothesis in ("features", "axes", "search")
     assert _err(res.rotation, R) < 1.0 and _err(turned.rotation, S @ res.rotation) < 0.05
-    assert not register(src, tgt, model="init:tiny").diagnostics["searched"]  # the default's fit is good: no search
+    assert not register(src, tgt, model="init:tiny").diagnostics.searched  # the default's fit is good: no search
 
 
 def _terrain_crops(seed: int):
@@ -141,18 +130,18 @@ def test_search_finds_a_partial_overlap_that_the_frames_miss(monkeypatch):
     ``verify`` (the default) then searches, as ``align="search"`` always does."""
     src, tgt, R = _terrain_crops(5)
     default, search = register(src, tgt, model="init:tiny"), register(src, tgt, model="init:tiny", align="search")
-    assert default.diagnostics["searched"] and search.diagnostics["hypothesis"] == "search" and _err(search.rotation, R) < 7.0
+    assert default.diagnostics.searched and search.diagnostics.hypothesis == "search" and _err(search.rotation, R) < 7.0
     # the same hypotheses; the default polishes the extra ones apart (pruned among themselves), so its pose differs a little
     assert _err(default.rotation, R) < 7.0 and _err(default.rotation, search.rotation) < 7.0
-    assert default.diagnostics["hypothesis"] == "search"  # named from the widened hypotheses, started from one of them
+    assert default.diagnostics.hypothesis == "search"  # named from the widened hypotheses, started from one of them
     spread = search_rotations(principal_frames(src)[1], principal_frames(tgt)[1])
-    assert min(_err(np.array(default.diagnostics["global_rotation"]), S) for S in spread) < 1e-9
+    assert min(_err(np.array(default.diagnostics.global_rotation), S) for S in spread) < 1e-9
     for kwargs in ({"refine": "none"}, {"align": "features"}, {"align": "axes"}):  # only refined verify widens
-        assert not register(src, tgt, model="init:tiny", **kwargs).diagnostics["searched"]
+        assert not register(src, tgt, model="init:tiny", **kwargs).diagnostics.searched
     assert register(src, tgt, model="init:tiny").to_dict()["searched"] is True
-    monkeypatch.setattr(hypotheses, "SEARCH_FIT", np.inf)  # never widen: the frames alone keep a pose 130° off
+    monkeypatch.setattr(defaults, "SEARCH_FIT", np.inf)  # never widen: the frames alone keep a pose 130° off
     frames = register(src, tgt, model="init:tiny")
-    assert not frames.diagnostics["searched"] and _err(frames.rotation, R) > 30.0
+    assert not frames.diagnostics.searched and _err(frames.rotation, R) > 30.0
 
 
 def test_widening_polishes_and_refines_each_hypothesis_once(monkeypatch):
@@ -163,8 +152,8 @@ def test_widening_polishes_and_refines_each_hypothesis_once(monkeypatch):
     frames = frame_rotations(*principal_frames(src), *principal_frames(tgt))
     spread = search_rotations(principal_frames(src)[1], principal_frames(tgt)[1])
     f, m, j = len(frames), len(spread), 17
-    polished, refined, real = [], [], hypotheses.polish
-    monkeypatch.setattr(hypotheses, "polish", lambda s, t, rots, **kw: polished.append(len(rots)) or real(s, t, rots, **kw))
+    polished, refined, real = [], [], verification.polish
+    monkeypatch.setattr(verification, "polish", lambda s, t, rots, **kw: polished.append(len(rots)) or real(s, t, rots, **kw))
 
     def refine(poses):  # the extra ones' j-th is "refined" to the truth: it must win, and be named the j-th extra
         refined.append(len(poses))
@@ -220,13 +209,13 @@ def test_verify_and_axes_beat_untrained_features_under_noise():
     feats = register(src, tgt, model="init:tiny", align="features", refine="none")
     axes = register(src, tgt, model="init:tiny", align="axes", refine="none")
     verified = register(src, tgt, model="init:tiny", refine=None)
-    assert feats.diagnostics["hypothesis"] == "features" and axes.diagnostics["hypothesis"] == "axes"
-    assert verified.diagnostics["align"] == "verify" and verified.diagnostics["hypothesis"] == "axes"
-    assert verified.diagnostics["refine"] == "none" and "global_rotation" not in verified.diagnostics
+    assert feats.diagnostics.hypothesis == "features" and axes.diagnostics.hypothesis == "axes"
+    assert verified.diagnostics.align == "verify" and verified.diagnostics.hypothesis == "axes"
+    assert verified.diagnostics.refine == "none" and verified.diagnostics.global_rotation is None
     assert _err(axes.rotation, R) < 1.0 and _err(verified.rotation, R) < 1.0
     assert _err(feats.rotation, R) > 2.0 * _err(verified.rotation, R)
     sigma = 0.02 * np.sqrt((src**2).sum(axis=1).mean())
-    assert 0.0 < verified.diagnostics["fit"] < 20 * sigma and feats.diagnostics["fit"] > verified.diagnostics["fit"]  # input units
+    assert 0.0 < verified.diagnostics.fit < 20 * sigma and feats.diagnostics.fit > verified.diagnostics.fit  # input units
     assert verified.to_dict()["hypothesis"] == "axes"
 
 
@@ -237,14 +226,14 @@ def test_fast_refinement_polishes_every_hypothesis_before_the_choice():
     tgt = tgt + [0.5, -0.2, 0.1]
     closed = register(src, tgt, model="init:tiny", align="features", refine="none")
     polished = register(src, tgt, model="init:tiny", align="features")
-    assert polished.diagnostics["refine"] == "fast" and polished.diagnostics["runner_up"] is None  # one pose only
+    assert polished.diagnostics.refine == "fast" and polished.diagnostics.runner_up is None  # one pose only
     assert _err(closed.rotation, R) > 1.0 and _err(polished.rotation, R) < 0.2
-    assert np.allclose(polished.diagnostics["global_rotation"], closed.rotation)  # the hypothesis before polishing
+    assert np.allclose(polished.diagnostics.global_rotation, closed.rotation)  # the hypothesis before polishing
     fast = register(src, tgt, model="init:tiny")
     assert _err(fast.rotation, R) < 0.2 and np.abs(fast.translation - [0.5, -0.2, 0.1]).max() < 0.02
-    runner = fast.diagnostics["runner_up"]  # an asymmetric shape: the other poses fit far worse
-    assert runner["angle_deg"] > 90.0 and runner["fit_ratio"] < 0.5
-    assert fast.to_dict()["runner_up"] == runner
+    runner = fast.diagnostics.runner_up  # an asymmetric shape: the other poses fit far worse
+    assert runner.angle_deg > 90.0 and runner.fit_ratio < 0.5
+    assert fast.to_dict()["runner_up"] == {"fit_ratio": runner.fit_ratio, "angle_deg": runner.angle_deg}
 
 
 def test_polish_is_equivariant():
@@ -283,7 +272,7 @@ def test_axes_fall_back_to_features_when_variances_tie():
     assert relative_gap(principal_frames(P)[0]) < MIN_GAP
     R = _rotation(12)
     res = register(P, P @ R.T, model="init:tiny", align="axes")
-    assert res.diagnostics["hypothesis"] == "features" and _err(res.rotation, R) < 1e-6
+    assert res.diagnostics.hypothesis == "features" and _err(res.rotation, R) < 1e-6
 
 
 def test_align_is_checked():
@@ -295,8 +284,6 @@ def test_align_is_checked():
 def test_refine_icp_refines_every_polished_pose_and_compares_again(monkeypatch):
     """``refine="icp"``: one ICP call on every point for the stack of polished poses; of the polished
     and the refined poses the best fit is returned (the global estimate: its hypothesis unrefined)."""
-    from equivreg import refine
-
     runs = []
 
     def recording_icp(source, target, transform):
@@ -304,21 +291,21 @@ def test_refine_icp_refines_every_polished_pose_and_compares_again(monkeypatch):
         runs.append((np.asarray(transform).copy(), out.copy()))
         return out
 
-    real = refine.refine_icp
-    monkeypatch.setattr(refine, "refine_icp", recording_icp)
+    real = pipeline.refine_icp
+    monkeypatch.setattr(pipeline, "refine_icp", recording_icp)
     src, tgt, R = _noisy_pair(14)
     tgt = tgt + [0.5, -0.2, 0.1]
     fast = register(src, tgt, model="init:tiny")
     res = register(src, tgt, model="init:tiny", refine="icp")
-    assert len(runs) == 1 and runs[0][0].shape == (5, 4, 4) and res.diagnostics["refine"] == "icp"
+    assert len(runs) == 1 and runs[0][0].shape == (5, 4, 4) and res.diagnostics.refine == "icp"
     starts, refined = runs[0]
     assert any(np.allclose(T[:3, :3], fast.rotation) and np.allclose(T[:3, 3], fast.translation) for T in starts)
     poses = np.r_[starts, refined]  # polished and refined poses compete
     normals = (estimate_normals(src), estimate_normals(tgt))
     fits = [alignment_score(src, tgt, T[:3, :3], T[:3, 3], normals=normals) for T in poses]
     kept = next(k for k, T in enumerate(poses) if np.allclose(T[:3, :3], res.rotation) and np.allclose(T[:3, 3], res.translation))
-    assert fits[kept] <= min(fits) / 0.97 and res.diagnostics["fit"] == pytest.approx(fits[kept])  # best, up to the tie rule
-    assert res.diagnostics["hypothesis"] == ("features" if kept % 5 == 0 else "axes")
+    assert fits[kept] <= min(fits) / 0.97 and res.diagnostics.fit == pytest.approx(fits[kept])  # best, up to the tie rule
+    assert res.diagnostics.hypothesis == ("features" if kept % 5 == 0 else "axes")
     assert _err(res.rotation, R) < 0.5 and np.abs(res.translation - [0.5, -0.2, 0.1]).max() < 0.02
     assert max(fits) > 2 * min(fits)  # the other sign choices converged elsewhere
 
@@ -340,11 +327,9 @@ def test_point_to_plane_score_ignores_sliding_along_the_surface():
 
 
 def test_select_scores_big_clouds_on_a_subset(monkeypatch):
-    from equivreg import hypotheses
-
     sizes = []
-    real = hypotheses.cKDTree
-    monkeypatch.setattr(hypotheses, "cKDTree", lambda pts: sizes.append(len(pts)) or real(pts))
+    real = scoring.cKDTree
+    monkeypatch.setattr(scoring, "cKDTree", lambda pts: sizes.append(len(pts)) or real(pts))
     P = asymmetric_cloud(9000, seed=15)
     R = _rotation(16)
     best, scores = select(P, P @ R.T, [np.eye(3), R], max_points=1000)  # every 9th point
@@ -353,8 +338,6 @@ def test_select_scores_big_clouds_on_a_subset(monkeypatch):
 
 def test_point_distances_break_a_tie_of_surfaces(monkeypatch):
     """Poses whose point-to-plane fits are within TIE_RATIO are decided by point distances."""
-    from equivreg import hypotheses
-
     calls = []
 
     def fake_select(source, target, rotations, translations=None, *, max_points=4096, normals=None):
@@ -362,7 +345,7 @@ def test_point_distances_break_a_tie_of_surfaces(monkeypatch):
         scores = [1.00, 1.02, 2.00] if normals is not None else [0.5, 0.3][: len(rotations)]
         return int(np.argmin(scores)), scores
 
-    monkeypatch.setattr(hypotheses, "select", fake_select)
+    monkeypatch.setattr(scoring, "select", fake_select)
     P = asymmetric_cloud(300, seed=41)
     v = verify(P, P, [np.eye(3), _rotation(42), _rotation(43)])
     assert calls == [True, False] and v.best == 1  # the first two tie on surfaces; the second fits the samples
@@ -405,7 +388,5 @@ def test_verify_uses_a_subset_of_big_clouds_and_stays_exact():
 
 
 def test_point_spacing_ignores_duplicated_points():
-    from equivreg.refine import point_spacing
-
     P = asymmetric_cloud(500, seed=47)
     assert point_spacing(np.r_[P, P]) == pytest.approx(point_spacing(P), rel=0.3) and point_spacing(np.r_[P, P]) > 0

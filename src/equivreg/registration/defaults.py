@@ -1,0 +1,65 @@
+"""Every tuned constant of registration, named once. Where each value came from: ``docs/tuning.md``
+(the section of the same name).
+
+Change one only with a measurement beside it; ``benchmarks/snapshot_registration.py`` tells
+whether a change moved any answer.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "POINTS", "BATCH_SIZE", "MAX_ENCODED_POINTS", "MAX_COORDINATE", "MIN_GAP", "SPIN_GAP", "SPINS", "SEARCH_BASES",
+    "SEARCH_FIT", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO",
+    "AMBIGUOUS_RATIO", "ICP_THRESHOLD", "ICP_MAX_ITERATIONS", "INLIER_THRESHOLD",
+]
+
+# --- the encoder's input -------------------------------------------------------------------------
+#: Points per cloud given to the encoder (the paper's 1024).
+POINTS = 1024
+#: Clouds per forward pass (on CPU larger batches bring no speed, only memory).
+BATCH_SIZE = 8
+#: Largest cloud encoded whole (``points=None``): memory grows as N · k · H (tiny: ~1.2 GB at 65,536).
+MAX_ENCODED_POINTS = 65_536
+#: Largest coordinate magnitude accepted: squared distances of any cloud stay finite in float64.
+MAX_COORDINATE = 1e100
+
+# --- hypotheses ----------------------------------------------------------------------------------
+#: ``align="axes"``: smallest relative gap between successive variances for which axes are trusted.
+MIN_GAP = 0.02
+#: Below this relative variance gap (either cloud) the principal frame is spun about its third axis ...
+SPIN_GAP = 0.2
+#: ... in this many equal steps (even, for equivariance), each also flipped.
+SPINS = 12
+#: The global search: base rotations, each in 16 sign variants (128 hypotheses).
+SEARCH_BASES = 8
+#: ``align="verify"`` adds the search when the kept polished fit exceeds this many target point spacings.
+SEARCH_FIT = 0.6
+
+# --- polishing (local refinement of every hypothesis) -------------------------------------------
+#: Point-to-plane Gauss-Newton steps per hypothesis.
+POLISH_STEPS = 5
+#: After this many steps, poses whose fit exceeds the best one's by :data:`PRUNE_RATIO` stop.
+PRUNE_AFTER = 1
+PRUNE_RATIO = 1.5
+#: Fraction of closest matches kept by the polish and by the fit score (partial overlap, outliers).
+TRIM = 0.9
+
+# --- scoring and the decision --------------------------------------------------------------------
+#: Clouds larger than this are scored on every ⌈N / SCORE_POINTS⌉-th point.
+SCORE_POINTS = 4096
+#: Poses this far apart (degrees) count as different answers (the runner-up).
+DISTINCT_DEG = 10.0
+#: Polished poses whose point-to-plane fits are within this ratio of the best are tied; point
+#: distances then decide.
+TIE_RATIO = 0.97
+#: A runner-up fit ratio from which the kept pose is flagged ``ambiguous``.
+AMBIGUOUS_RATIO = 0.9
+
+# --- ICP (``refine="icp"``) and evaluation ------------------------------------------------------
+#: ICP's correspondence distance, in target point spacings.
+ICP_THRESHOLD = 3.0
+#: ICP's iteration limit.
+ICP_MAX_ITERATIONS = 50
+#: :func:`~equivreg.registration.evaluate`'s default inlier distance, in target point spacings
+#: (ICP's correspondence distance: what the refinement itself counts as a match).
+INLIER_THRESHOLD = ICP_THRESHOLD

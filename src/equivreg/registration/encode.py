@@ -1,0 +1,112 @@
+"""The encoding stage: each distinct (input, point count) sampled and encoded once, in batches.
+
+Registering many scans against one model cloud costs one encoding of it. A cloud's feature is the
+mean of its votes' features (the ``sampling`` subset plus ``votes − 1`` random ones).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ..cloud import farthest_point_indices, normalize_cloud, random_indices
+from ..errors import InputError
+from ..models import EquivRegModel
+from . import defaults
+from .inputs import Cloud
+from .options import RegistrationOptions, Sampling
+
+__all__ = ["Sampled", "sample", "encode"]
+
+
+@dataclass(frozen=True)
+class Sampled:
+    """The encoder's inputs of a batch of pairs, and the clouds verification sees."""
+
+    clouds: list[list[np.ndarray]]  # per slot (input, count): its normalised subsamples, one per vote
+    slot_input: list[int]  # the input each slot samples
+    pair_slots: list[tuple[int, int]]  # per pair: its source and target slot
+    #: per input: the points verification scores it on (up to ``points``, not cut to the pair's count),
+    #: with their normals where the input had them
+    verified_on: dict[int, Cloud]
+
+
+def _indices(count: int, n: int | None, sampling: Sampling, rng: np.random.Generator, points: np.ndarray) -> np.ndarray:
+    if n is None:
+        return np.arange(count)
+    if sampling is Sampling.FPS:
+        return farthest_point_indices(points, n)
+    return random_indices(count, n, rng)
+
+
+def _subset(cloud: Cloud, idx: np.ndarray) -> Cloud:
+    return Cloud(cloud.points[idx], None if cloud.normals is None else cloud.normals[idx])
+
+
+def sample(inputs: list[Cloud], pair_inputs: list[tuple[int, int]], labels: list[tuple[str, str]],
+           options: RegistrationOptions, rng: np.random.Generator) -> Sampled:
+    """Subsample every input of every pair (``match_points``: both clouds of a pair to one count)."""
+    points = options.points
+    clouds: list[list[np.ndarray]] = []
+    firsts: list[Cloud] = []  # per slot: the first subsample, unnormalised
+    slot_input: list[int] = []
+    slots: dict[tuple[int, int | None], int] = {}
+    pair_slots: list[tuple[int, int]] = []
+    for i, (a, b) in enumerate(pair_inputs):
+        n = points
+        if options.match_points and points is not None:  # both clouds at one density: the smaller count
+            n = min(points, len(inputs[a].points), len(inputs[b].points))
+        ends = []
+        for inp in (a, b):
+            size = len(inputs[inp].points)
+            count = n if n is not None and size > n else None
+            if count is None and size > defaults.MAX_ENCODED_POINTS:
+                raise InputError(f"{labels[i][inp == b]}: {size} points to encode whole (points=None); at most "
+                                 f"{defaults.MAX_ENCODED_POINTS} are (memory): subsample with points=N (CLI: --points N)")
+            if (inp, count) not in slots:
+                slots[(inp, count)] = len(clouds)
+                slot_input.append(inp)
+                first = _subset(inputs[inp], _indices(size, count, options.sampling, rng, inputs[inp].points))
+                subsets = [first.points]
+                if count is not None:
+                    subsets += [inputs[inp].points[random_indices(size, count, rng)] for _ in range(options.votes - 1)]
+                clouds.append([normalize_cloud(sub)[0] for sub in subsets])
+                firsts.append(first)
+            ends.append(slots[(inp, count)])
+        pair_slots.append((ends[0], ends[1]))
+    verified_on: dict[int, Cloud] = {}
+    for inp in dict.fromkeys(slot_input):
+        size = len(inputs[inp].points)
+        count = points if points is not None and size > points else None
+        known = slots.get((inp, count))
+        verified_on[inp] = firsts[known] if known is not None else _subset(
+            inputs[inp], _indices(size, count, options.sampling, rng, inputs[inp].points))
+    return Sampled(clouds, slot_input, pair_slots, verified_on)
+
+
+def encode(model: EquivRegModel, clouds: list[list[np.ndarray]], options: RegistrationOptions, dtype: torch.dtype,
+           *, progress: bool = False) -> list[torch.Tensor]:
+    """Each slot's feature ``[C, 3]`` (float64): one forward per group of equal point counts, in
+    batches of ``batch_size``; a slot's feature is the mean of its votes'."""
+    items = [(slot, sub) for slot, subs in enumerate(clouds) for sub in subs]
+    sums: list[torch.Tensor | None] = [None] * len(clouds)
+    by_size: dict[int, list[int]] = defaultdict(list)
+    for idx, (_, sub) in enumerate(items):
+        by_size[len(sub)].append(idx)
+    bar = tqdm(total=len(items), desc="encoding", unit="cloud", disable=None if progress else True)
+    with torch.no_grad(), torch.random.fork_rng(devices=[]), bar:
+        torch.manual_seed(options.seed)
+        for idxs in by_size.values():
+            for j in range(0, len(idxs), options.batch_size):
+                chunk = idxs[j : j + options.batch_size]
+                batch = torch.from_numpy(np.stack([items[k][1] for k in chunk])).to(device=options.device, dtype=dtype)
+                q = model.encode(batch).to("cpu", torch.float64)  # [b, C, 3]
+                for k, qk in zip(chunk, q):
+                    slot = items[k][0]
+                    sums[slot] = qk if sums[slot] is None else sums[slot] + qk
+                bar.update(len(chunk))
+    return [total / len(subs) for total, subs in zip(sums, clouds)]

@@ -1,0 +1,128 @@
+"""How to register: one frozen, validated options object (enums, not strings), shared by the API and the CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..errors import InputError
+from . import defaults
+
+__all__ = ["Align", "Refine", "Sampling", "Precision", "RegistrationOptions"]
+
+
+class Align(str, Enum):
+    """Which global rotation hypotheses are formed."""
+
+    #: the feature rotation and the principal-frame rotations, the best fit kept; the search too on a poor fit
+    VERIFY = "verify"
+    #: the paper's closed form alone: Kabsch on the learned features
+    FEATURES = "features"
+    #: the principal axes, their signs chosen by the features (closed form)
+    AXES = "axes"
+    #: VERIFY's hypotheses and 128 more spread over all rotations, always
+    SEARCH = "search"
+
+
+class Refine(str, Enum):
+    """How the hypotheses are refined before they are compared."""
+
+    #: a few point-to-plane steps of every hypothesis on up to ``points`` points
+    FAST = "fast"
+    #: FAST, then Open3D ICP on every point from every polished pose; both ranked together
+    ICP = "icp"
+    #: the closed-form hypotheses as they are, compared with the centroids aligned
+    NONE = "none"
+
+
+class Sampling(str, Enum):
+    """How clouds larger than ``points`` are subsampled."""
+
+    FPS = "fps"  # farthest-point: orientation-independent, rotated copies stay exact
+    RANDOM = "random"  # seeded
+
+
+class Precision(str, Enum):
+    """The encoder's dtype (the alignment always runs in float64)."""
+
+    AUTO = "auto"  # float32 for trained models, float64 for untrained ones (exact rotated copies)
+    FLOAT32 = "float32"
+    FLOAT64 = "float64"
+
+
+def _enum(kind: type[Enum], value: Any, field: str) -> Enum:
+    if value is None and kind is Refine:
+        return Refine.NONE
+    try:
+        return kind(value.value if isinstance(value, Enum) else value)
+    except ValueError:
+        choices = ", ".join(repr(m.value) for m in kind)
+        raise InputError(f"{field} must be one of {choices}, got {value!r}") from None
+
+
+def _integer(value: Any, field: str, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise InputError(f"{field} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+@dataclass(frozen=True)
+class RegistrationOptions:
+    """Everything :func:`~equivreg.registration.register_many` can be told, validated on creation.
+
+    Strings are accepted for the enums (``align="search"``); a wrong value raises
+    :class:`~equivreg.errors.InputError` naming the field and its choices.
+
+    >>> RegistrationOptions(align="search").align is Align.SEARCH
+    True
+    >>> RegistrationOptions(refine=None).refine is Refine.NONE
+    True
+    """
+
+    #: clouds with more points are subsampled to this many (``None``: every point, up to
+    #: :data:`~equivreg.registration.defaults.MAX_ENCODED_POINTS`)
+    points: int | None = defaults.POINTS
+    sampling: Sampling = Sampling.FPS
+    precision: Precision = Precision.AUTO
+    #: clouds per forward pass of the encoder
+    batch_size: int = defaults.BATCH_SIZE
+    #: seeds random subsampling, mesh surface sampling and ball neighbourhoods
+    seed: int = 0
+    #: where the encoder runs (``"cpu"``, ``"cuda"``, ``"cuda:1"``)
+    device: str | torch.device = "cpu"
+    refine: Refine = Refine.FAST
+    #: encode clouds larger than ``points`` this many times and average the features
+    votes: int = 1
+    #: subsample both clouds of a pair to one count (the smaller one's, at most ``points``)
+    match_points: bool = True
+    align: Align = Align.VERIFY
+
+    def __post_init__(self) -> None:
+        for name, kind in (("align", Align), ("refine", Refine), ("sampling", Sampling), ("precision", Precision)):
+            object.__setattr__(self, name, _enum(kind, getattr(self, name), name))
+        if self.points is not None:
+            object.__setattr__(self, "points", _integer(self.points, "points", 1))
+        for name, low in (("batch_size", 1), ("seed", 0), ("votes", 1)):
+            object.__setattr__(self, name, _integer(getattr(self, name), name, low))
+        if not isinstance(self.match_points, (bool, np.bool_)):
+            raise InputError(f"match_points must be True or False, got {self.match_points!r}")
+        try:
+            device = torch.device(self.device)
+        except (RuntimeError, TypeError):
+            raise InputError(f"device {self.device!r} is not a torch device (e.g. 'cpu', 'cuda', 'cuda:1')") from None
+        if device.type == "cuda" and not torch.cuda.is_available():
+            raise InputError(f"device {self.device!r}: CUDA is not available on this machine (torch {torch.__version__}); use 'cpu'")
+        object.__setattr__(self, "device", device)
+
+    def replace(self, **changes: Any) -> RegistrationOptions:
+        """A copy with ``changes``; an unknown name raises :class:`~equivreg.errors.InputError`."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            known = ", ".join(f.name for f in dataclasses.fields(self))
+            raise InputError(f"unknown registration option(s) {', '.join(sorted(unknown))}; known: {known}")
+        return dataclasses.replace(self, **changes)

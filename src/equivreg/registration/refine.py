@@ -1,0 +1,113 @@
+"""Local refinement of global estimates: a batched point-to-plane polish of many poses at once, and
+Open3D's ICP on every point.
+
+Both take starting poses and return refined ones; neither decides which pose is right (that is
+:mod:`~equivreg.registration.scoring`'s).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from ..cloud import open3d_cloud, point_spacing
+from . import defaults
+
+__all__ = ["Refiner", "polish", "icp", "refine_icp", "poses"]
+
+#: A further refinement of poses: ``[K, 4, 4]`` (``target ≈ T·source``) to ``[K, 4, 4]``.
+Refiner = Callable[[np.ndarray], np.ndarray]
+
+
+def poses(rotations: np.ndarray, translations: np.ndarray) -> np.ndarray:
+    """``[K, 4, 4]`` homogeneous transforms of ``[K, 3, 3]`` rotations and ``[K, 3]`` translations."""
+    T = np.tile(np.eye(4), (len(rotations), 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = rotations, translations
+    return T
+
+
+def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *,
+           target_normals: np.ndarray, steps: int = defaults.POLISH_STEPS, trim: float = defaults.TRIM) -> tuple[np.ndarray, np.ndarray]:
+    """``steps`` Gauss-Newton steps of trimmed point-to-plane ICP for ``K`` poses at once.
+
+    ``rotations`` ``[K, 3, 3]``, each started with the centroids aligned; each step
+    matches every moved source point to its nearest target point, keeps the closest ``trim``
+    fraction and solves the linearised point-to-plane least squares (about the target's centroid,
+    so the result is equivariant to rotating and shifting either cloud). Returns the refined
+    ``[K, 3, 3]`` rotations and ``[K, 3]`` translations, ``target ≈ source @ R.T + t``.
+
+    >>> from equivreg.cloud import estimate_normals
+    >>> d = np.random.default_rng(0).normal(size=(2000, 3)); P = d / np.linalg.norm(d, axis=1, keepdims=True) * [3, 2, 1]
+    >>> R0 = Rotation.from_rotvec([[0.2, 0.0, 0.0], [0.0, 0.0, 3.0]]).as_matrix()  # 11° and 172° off the truth (I)
+    >>> R, t = polish(P, P + 1.0, R0, target_normals=estimate_normals(P))
+    >>> angle = np.degrees(np.linalg.norm(Rotation.from_matrix(R).as_rotvec(), axis=1))  # off the truth, after
+    >>> bool(angle[0] < 1e-6 and np.allclose(t[0], 1.0)), bool(angle[1] > 170.0)  # local: the second stays flipped
+    (True, True)
+    """
+    rotations = np.array(rotations, dtype=np.float64)  # [K, 3, 3], a copy: refined in place
+    centre = target.mean(axis=0)
+    tgt = target - centre  # [M, 3], centred: the linearisation's origin
+    shift = -np.einsum("kij,j->ki", rotations, source.mean(axis=0))  # [K, 3], in centred coordinates
+    tree = cKDTree(tgt)
+    n = len(source)
+    keep = max(1, int(trim * n))
+    active = np.arange(len(rotations))  # the poses still refined
+    for i in range(steps):
+        rot, k = rotations[active], len(active)
+        moved = np.einsum("kij,nj->kni", rot, source) + shift[active, None]  # [k, N, 3]
+        dist, idx = tree.query(moved.reshape(-1, 3))
+        dist, idx = dist.reshape(k, n), idx.reshape(k, n)
+        near = dist <= np.partition(dist, keep - 1, axis=1)[:, keep - 1 : keep]  # [k, N] the trimmed matches
+        if i == defaults.PRUNE_AFTER and k > 1:  # poses already far worse than the best are left where they are
+            fit = (dist * near).sum(axis=1) / near.sum(axis=1)
+            good = fit <= defaults.PRUNE_RATIO * fit.min()
+            active, rot, moved, dist, idx, near, k = active[good], rot[good], moved[good], dist[good], idx[good], near[good], int(good.sum())
+        normal = target_normals[idx]  # [k, N, 3]
+        residual = ((tgt[idx] - moved) * normal).sum(axis=2) * near  # [k, N]
+        jac = np.concatenate([np.cross(moved, normal), normal], axis=2) * near[..., None]  # [k, N, 6]: (ω, δ)
+        hess = np.einsum("kni,knj->kij", jac, jac)  # [k, 6, 6]
+        damp = 1e-9 * np.trace(hess, axis1=1, axis2=2)[:, None, None] * np.eye(6) + 1e-300 * np.eye(6)
+        step = np.linalg.solve(hess + damp, np.einsum("kni,kn->ki", jac, residual)[..., None])[..., 0]  # [k, 6]
+        turn = Rotation.from_rotvec(step[:, :3]).as_matrix()  # [k, 3, 3]
+        rotations[active] = turn @ rot
+        shift[active] = np.einsum("kij,kj->ki", turn, shift[active]) + step[:, 3:]
+    return rotations, shift + centre
+
+
+def icp(
+    source: np.ndarray,
+    target: np.ndarray,
+    init: np.ndarray | None = None,
+    *,
+    method: str = "point-to-plane",
+    threshold: float | None = None,
+    max_iterations: int = defaults.ICP_MAX_ITERATIONS,
+) -> np.ndarray:
+    """ICP (Open3D) from ``init`` (4x4, default identity): the refined 4x4 transform, target ≈ T·source.
+
+    ``init`` may be a stack ``[K, 4, 4]`` of starts: the clouds, the target's normals and the
+    threshold are prepared once and each start is refined (the result is ``[K, 4, 4]``).
+    ``threshold`` (the correspondence distance) defaults to ``ICP_THRESHOLD`` d̄ of the target
+    (:func:`~equivreg.cloud.point_spacing`).
+    """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    d = point_spacing(target)
+    thr = defaults.ICP_THRESHOLD * d if threshold is None else threshold
+    est = reg.TransformationEstimationPointToPlane() if method == "point-to-plane" else reg.TransformationEstimationPointToPoint()
+    src, tgt = open3d_cloud(source, d), open3d_cloud(target, d, normals=method == "point-to-plane")
+    starts = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
+    out = [
+        np.asarray(reg.registration_icp(src, tgt, thr, T0, est, reg.ICPConvergenceCriteria(max_iteration=max_iterations)).transformation)
+        for T0 in starts.reshape(-1, 4, 4)
+    ]
+    return np.stack(out).reshape(starts.shape)
+
+
+def refine_icp(source: np.ndarray, target: np.ndarray, transform: np.ndarray) -> np.ndarray:
+    """Point-to-plane ICP started from a global estimate ``transform`` (4x4, or a stack ``[K, 4, 4]``)."""
+    return icp(source, target, transform, method="point-to-plane")

@@ -1,0 +1,139 @@
+"""What registration returns: one result type with typed diagnostics (Open3D's fields included)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..geometry import matrix_to_quaternion
+from . import defaults
+from .options import Align, Refine
+
+__all__ = ["RunnerUp", "Diagnostics", "RegistrationResult"]
+
+
+@dataclass(frozen=True)
+class RunnerUp:
+    """The best-fitting pose at least :data:`~equivreg.registration.defaults.DISTINCT_DEG` from the kept one."""
+
+    #: kept fit / its fit, in ``(0, 1]`` (slightly above 1 when point distances broke a tie): near 1,
+    #: another pose fits as well (a symmetric shape)
+    fit_ratio: float
+    #: how far it lies from the kept rotation
+    angle_deg: float
+
+
+@dataclass(frozen=True)
+class Diagnostics:
+    """How a result was reached."""
+
+    model: str
+    points: tuple[int, int]  # points encoded, source and target
+    votes: tuple[int, int]  # encodings averaged per cloud
+    align: Align
+    refine: Refine
+    hypothesis: str  # which family the kept pose came from: "features", "axes" or "search"
+    fit: float  # its score on the compared points (point-to-plane when refined, point distances otherwise)
+    searched: bool  # whether the search set was among the hypotheses
+    runner_up: RunnerUp | None
+    global_rotation: np.ndarray | None = None  # [3, 3] the kept hypothesis before refinement
+    global_translation: np.ndarray | None = None  # [3]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {
+            "model": self.model, "points": list(self.points), "votes": list(self.votes), "align": self.align.value,
+            "refine": self.refine.value, "hypothesis": self.hypothesis, "fit": self.fit, "searched": self.searched,
+            "runner_up": None if self.runner_up is None else {"fit_ratio": self.runner_up.fit_ratio, "angle_deg": self.runner_up.angle_deg},
+        }
+
+
+@dataclass(frozen=True)
+class RegistrationResult:
+    """The rigid transform that aligns ``source`` onto ``target``: ``target ≈ source @ rotation.T + translation``.
+
+    Attributes:
+        rotation: ``[3, 3]`` rotation ``R`` (column-vector form: ``target ≈ R·source + t``).
+        translation: ``[3]``: from the refinement of the kept pose, or the centroids' offset after
+            rotation (``refine="none"``; exact for fully overlapping clouds).
+        fitness: Open3D's: the fraction of source points with a target point within ``inlier_threshold``
+            after the transform (1 for full overlap; low means little overlap, or a wrong result).
+        inlier_rmse: RMS distance of those inliers (input units).
+        inlier_threshold: the distance used (``INLIER_THRESHOLD`` target point spacings).
+        singular_values: ``[3]`` singular values of the feature cross-covariance, descending.
+        feature_conditioning: ``(s₂ + s₃) / (2 s₁)`` of the features, in ``[0, 1]``: near 0 when they are
+            (close to) rank 1 and the *feature* rotation is ill-determined. Not a confidence in the result.
+        residual: ``‖Q_t − Q_s Rᵀ‖ / ‖Q_t‖`` for the returned ``R``: how well the two feature sets agree.
+        seconds: wall time per pair (for a batch: the batch's time divided by its pairs).
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    fitness: float
+    inlier_rmse: float
+    inlier_threshold: float
+    singular_values: np.ndarray
+    feature_conditioning: float
+    residual: float
+    seconds: float
+    diagnostics: Diagnostics
+    source: str | None = None
+    target: str | None = None
+
+    @property
+    def transformation(self) -> np.ndarray:
+        """``[4, 4]`` homogeneous transform mapping source to target (Open3D's name)."""
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.rotation, self.translation
+        return T
+
+    transform = transformation
+
+    @property
+    def ambiguous(self) -> bool:
+        """Another pose at least ``DISTINCT_DEG`` away fits nearly as well (runner-up fit ratio ≥
+        ``AMBIGUOUS_RATIO``): the shape looks symmetric, and the rotation may be any of its symmetric poses."""
+        runner = self.diagnostics.runner_up
+        return runner is not None and runner.fit_ratio >= defaults.AMBIGUOUS_RATIO
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        """``(w, x, y, z)`` unit quaternion of :attr:`rotation`, ``w >= 0``."""
+        return matrix_to_quaternion(torch.from_numpy(self.rotation)).numpy()
+
+    @property
+    def angle_deg(self) -> float:
+        """Magnitude of the rotation in degrees."""
+        return float(np.degrees(2.0 * np.arctan2(np.linalg.norm(self.quaternion[1:]), abs(self.quaternion[0]))))
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Map source-frame points ``[N, 3]`` into the target frame."""
+        return np.asarray(points, dtype=np.float64) @ self.rotation.T + self.translation
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (the CLI's ``--json`` record)."""
+        diag = self.diagnostics.to_dict()
+        return {
+            "source": self.source,
+            "target": self.target,
+            "transformation": self.transformation.tolist(),
+            "rotation": self.rotation.tolist(),
+            "translation": self.translation.tolist(),
+            "quaternion": self.quaternion.tolist(),
+            "fitness": self.fitness,
+            "inlier_rmse": self.inlier_rmse,
+            "inlier_threshold": self.inlier_threshold,
+            "feature_conditioning": self.feature_conditioning,
+            "residual": self.residual,
+            "singular_values": self.singular_values.tolist(),
+            "seconds": self.seconds,
+            "hypothesis": diag["hypothesis"],
+            "fit": diag["fit"],
+            "runner_up": diag["runner_up"],
+            "searched": diag["searched"],
+            "ambiguous": self.ambiguous,
+            "points": diag["points"],
+        }

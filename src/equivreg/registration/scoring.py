@@ -1,0 +1,128 @@
+"""How well a pose fits, and the decision among poses: scores, ranking, the runner-up.
+
+* :func:`alignment_score` — the trimmed mean nearest-neighbour distance (or point-to-plane
+  distance) after a pose, both ways, so that neither cloud can hide inside a wrong pose of the other;
+* :func:`select` — the best of many poses by that score, on at most ``SCORE_POINTS`` points;
+* :func:`rank` — the kept pose (ties of surfaces broken by point distances), and the best pose at
+  least ``DISTINCT_DEG`` away from it (:class:`Verified`).
+
+Scores are rotation-invariant, so the choice stays equivariant.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from ..geometry import rotation_error_deg
+from . import defaults
+
+__all__ = ["scored_points", "alignment_score", "select", "rank", "Verified", "strided"]
+
+
+def scored_points(cloud: np.ndarray, max_points: int = defaults.SCORE_POINTS) -> np.ndarray:
+    """The points of ``cloud`` ``[N, 3]`` that :func:`select` and ``verify`` score it on: every
+    ``⌈N / max_points⌉``-th one.
+
+    >>> len(scored_points(np.zeros((10_000, 3)))), len(scored_points(np.zeros((100, 3))))
+    (3334, 100)
+    """
+    return strided(cloud, len(cloud), max_points)
+
+
+def strided(rows: np.ndarray, n: int, max_points: int) -> np.ndarray:
+    """Every ``⌈n / max_points⌉``-th row (``n``: the cloud's size, the rows may be its normals)."""
+    return rows[:: -(-n // max_points)]
+
+
+def _trimmed_mean(d: np.ndarray, trim: float) -> float:
+    return float(np.sort(d)[: max(1, int(trim * len(d)))].mean())
+
+
+def alignment_score(source: np.ndarray, target: np.ndarray, rotation: np.ndarray, translation: np.ndarray | None = None,
+                    *, trim: float = defaults.TRIM, trees: tuple[cKDTree, cKDTree] | None = None,
+                    normals: tuple[np.ndarray, np.ndarray] | None = None) -> float:
+    """How far the clouds lie apart after ``target ≈ source @ rotation.T + translation`` (default: the
+    translation that aligns the centroids): the mean nearest-neighbour distance, the average of
+    source to target and target to source, each over its closest ``trim`` fraction (so partial overlap and outliers
+    do not decide). ``trees``: KD-trees of ``source`` and ``target``, when already built.
+    ``normals`` (of ``source`` and ``target``, each in its own frame): point-to-plane distances to the
+    nearest neighbour's tangent plane instead, which drop the sampling floor of point distances —
+    for refined poses, where what is left to tell apart is the surface, not the sampling (on
+    ModelNet10 density pairs it kept fewer flips after ICP: 8 % against 12 %).
+
+    Symmetric because one direction alone lets a sparse or partial cloud hide inside a wrong pose of
+    the other (on ModelNet10 resampled pairs it chose fewer flipped poses: 10 % against 12 %).
+    """
+    if translation is None:
+        translation = target.mean(axis=0) - rotation @ source.mean(axis=0)
+    tree_s, tree_t = trees if trees is not None else (cKDTree(source), cKDTree(target))
+    moved, back = source @ rotation.T + translation, (target - translation) @ rotation  # in the other's frame
+    forward, i_t = tree_t.query(moved)
+    backward, i_s = tree_s.query(back)
+    if normals is not None:
+        n_s, n_t = normals
+        forward = np.abs(((moved - target[i_t]) * n_t[i_t]).sum(axis=1))
+        backward = np.abs(((back - source[i_s]) * n_s[i_s]).sum(axis=1))
+    return 0.5 * (_trimmed_mean(forward, trim) + _trimmed_mean(backward, trim))
+
+
+def select(source: np.ndarray, target: np.ndarray, candidates: Sequence[np.ndarray],
+           translations: Sequence[np.ndarray] | None = None, *, max_points: int = defaults.SCORE_POINTS,
+           normals: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[int, list[float]]:
+    """Index of the candidate rotation (with its ``translations``; default: centroids aligned) with the
+    lowest :func:`alignment_score`, and every score. Clouds larger than ``max_points`` are scored on
+    every ``⌈N / max_points⌉``-th point (whole scans would cost seconds; fewer than ~1000 points
+    chose worse on ModelNet10). ``normals``: see :func:`alignment_score`.
+
+    >>> rng = np.random.default_rng(0); src = rng.normal(size=(200, 3)) * [3, 2, 1]
+    >>> R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    >>> select(src, src @ R.T, [np.eye(3), R])[0]
+    1
+    """
+    if normals is not None:
+        normals = (strided(normals[0], len(source), max_points), strided(normals[1], len(target), max_points))
+    source, target = scored_points(source, max_points), scored_points(target, max_points)
+    trees = (cKDTree(source), cKDTree(target))
+    ts = [None] * len(candidates) if translations is None else translations
+    scores = [alignment_score(source, target, R, t, trees=trees, normals=normals) for R, t in zip(candidates, ts, strict=True)]
+    return int(np.argmin(scores)), scores
+
+
+@dataclass(frozen=True)
+class Verified:
+    """The outcome of :func:`rank` (and ``verify``): every (possibly polished) pose, the kept one and how unique it is."""
+
+    rotations: np.ndarray  # [K, 3, 3]
+    translations: np.ndarray  # [K, 3]
+    scores: list[float]  # per pose: alignment_score (point-to-plane when polished)
+    best: int  # the kept pose
+    hypothesis: int  # the input rotation it came from
+    #: ``(fit ratio, angle)`` of the best-fitting pose at least ``DISTINCT_DEG`` from the kept
+    #: one: ratio = kept fit / its fit, in ``(0, 1]`` (up to ``1 / TIE_RATIO`` when point
+    #: distances broke a tie); near 1 means another pose fits as well (a symmetric shape: the
+    #: rotation is ambiguous). ``None`` when every pose agrees with the kept one.
+    runner_up: tuple[float, float] | None
+    #: whether ``verify``'s ``widen`` rotations were polished and ranked too (a poor fit).
+    widened: bool = False
+
+
+def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray, *,
+         normals: tuple[np.ndarray, np.ndarray] | None = None, max_points: int = defaults.SCORE_POINTS) -> Verified:
+    """Score the poses ``[K, 3, 3]``, ``[K, 3]`` (:func:`select`; point-to-plane with ``normals``,
+    point distances breaking ties within ``TIE_RATIO``), keep the best, find its runner-up."""
+    rotations, translations = np.asarray(rotations, dtype=np.float64), np.asarray(translations, dtype=np.float64)
+    best, scores = select(source, target, list(rotations), list(translations), max_points=max_points, normals=normals)
+    # fits of exact copies are ~1e-16 of the size: below this floor they are equal, not ranked by rounding
+    floor = 1e-9 * float(np.sqrt(((target - target.mean(axis=0)) ** 2).sum(axis=1).mean()))
+    tied = [k for k, score in enumerate(scores) if score * defaults.TIE_RATIO <= scores[best] + floor]
+    if normals is not None and len(tied) > 1:  # surfaces cannot tell these apart; the samples may
+        _, point_scores = select(source, target, list(rotations[tied]), list(translations[tied]), max_points=max_points)
+        best = tied[int(np.argmin(point_scores))]
+    angles = rotation_error_deg(torch.from_numpy(rotations), torch.from_numpy(rotations[best]).expand(len(rotations), 3, 3)).tolist()
+    others = [((scores[best] + floor) / (s + floor), angle) for s, angle in zip(scores, angles) if angle >= defaults.DISTINCT_DEG]
+    return Verified(rotations, translations, scores, best, best, max(others) if others else None)
