@@ -101,7 +101,7 @@ def test_checkpoint_round_trip(tmp_path):
     for a, b in zip(model.state_dict().values(), loaded.state_dict().values()):
         assert torch.equal(a, b)
     assert torch.load(path, weights_only=True)["step"] == 7
-    assert not list(path.parent.glob("*.tmp"))  # atomic write leaves no temporary file
+    assert sorted(p.name for p in path.parent.iterdir()) == ["m.pt"]  # atomic write leaves no temporary file
     assert load_model(path).name == "mine"
 
 
@@ -127,6 +127,29 @@ def test_bad_checkpoints_raise_clear_errors(tmp_path):
     torch.save(payload, tmp_path / "future.pt")
     with pytest.raises(CheckpointError, match="version 99"):
         load_checkpoint(tmp_path / "future.pt")
+
+
+def test_a_failed_save_keeps_the_old_checkpoint(tmp_path, monkeypatch):
+    path = tmp_path / "m.pt"
+    save_checkpoint(EquivRegModel(EncoderConfig(**TINY), name="old"), path)
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(torch, "save", killed)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(EquivRegModel(EncoderConfig(**TINY), name="new"), path)
+    monkeypatch.undo()
+    assert load_checkpoint(path).name == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["m.pt"]
+
+
+def test_non_finite_weights_are_refused(tmp_path):
+    model = EquivRegModel(EncoderConfig(**TINY), trained=True)
+    with torch.no_grad():
+        model.encoder.fc_c.weight[0, 0] = float("inf")
+    save_checkpoint(model, tmp_path / "inf.pt")
+    with pytest.raises(CheckpointError, match=f"^{tmp_path / 'inf.pt'}: weight encoder.fc_c.weight holds NaN or Inf"):
+        load_model(tmp_path / "inf.pt")
 
 
 def test_checkpoint_cannot_run_code(tmp_path):

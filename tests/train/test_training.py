@@ -1,4 +1,5 @@
 import csv
+import fcntl
 import json
 import os
 import signal
@@ -232,3 +233,60 @@ def test_ddp_two_cpu_processes_stay_in_sync(tmp_path):
     sums = json.loads((tmp_path / "sums.json").read_text())
     assert len(sums) == 2 and sums[0] == sums[1]  # identical parameters after DDP steps
     assert torch.load(tmp_path / "run" / "last.pt", weights_only=True)["step"] == 8
+
+
+def test_a_run_folder_in_use_or_in_the_way_is_refused(tmp_path, capsys):
+    from equivreg.cli import main
+
+    cfg = load_config(tiny_config(tmp_path, steps=(1, 0)))
+    run = tmp_path / "run"
+    run.mkdir()
+    with open(run / ".lock", "w") as held:  # another train holds the folder
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        held.write("4242\n")
+        held.flush()
+        with pytest.raises(InputError, match=f"^{run} is in use by another equivreg train \\(pid 4242\\)$"):
+            train(cfg, progress=False)
+        assert sorted(p.name for p in run.iterdir()) == [".lock"]  # nothing read or written
+    assert train(cfg, progress=False)["step"] == 1  # released with its holder
+    assert train(cfg, progress=False)["step"] == 1  # and by a finished train
+    in_the_way = tmp_path / "file"
+    in_the_way.write_text("x")
+    assert main(["train", "--config", str(tiny_config(tmp_path, steps=(1, 0))), "--run-dir", str(in_the_way), "--no-progress"]) == 2
+    assert capsys.readouterr().err == f"equivreg: error: {in_the_way}: cannot use it as the run folder (it is a file)\n"
+
+
+def test_non_finite_weights_are_refused_naming_file_and_parameter(tmp_path):
+    cfg = load_config(tiny_config(tmp_path, steps=(1, 0)))
+    train(cfg, progress=False)
+    last = tmp_path / "run" / "last.pt"
+    payload = torch.load(last, weights_only=True)
+    name = list(payload["state_dict"])[3]
+    payload["state_dict"][name].view(-1)[0] = float("nan")
+    torch.save(payload, last)
+    with pytest.raises(CheckpointError, match=f"^{last}: weight {name} holds NaN or Inf"):
+        train(load_config(tiny_config(tmp_path, steps=(2, 0))), progress=False)
+    with pytest.raises(CheckpointError, match=f"^{last}: weight {name} holds NaN or Inf"):
+        load_model(last)
+
+
+def test_metrics_rewrite_on_resume_is_atomic_and_drops_stray_lines(tmp_path, monkeypatch):
+    train(load_config(tiny_config(tmp_path, steps=(3, 0))), progress=False)
+    metrics = tmp_path / "run" / "metrics.csv"
+    with open(metrics, "a") as f:
+        f.write("step,stage,loss\n")  # a stray line, as two writers at once leave
+    before = metrics.read_text()
+    grown = load_config(tiny_config(tmp_path, steps=(4, 0)))
+
+    def killed(self, rows):
+        raise KeyboardInterrupt  # a kill in the middle of the rewrite
+
+    with monkeypatch.context() as patch:
+        patch.setattr(csv.DictWriter, "writerows", killed)
+        with pytest.raises(KeyboardInterrupt):
+            train(grown, progress=False)
+    assert metrics.read_text() == before  # the old file stays whole
+    assert sorted(p.name for p in metrics.parent.glob("*.csv*")) == ["metrics.csv"]
+    assert train(grown, progress=False)["step"] == 4
+    with open(metrics, newline="") as f:
+        assert [r["step"] for r in csv.DictReader(f)] == ["1", "2", "3", "4"]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
@@ -11,6 +10,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from .._files import atomic_write
 from ..errors import CheckpointError
 from ..geometry import Alignment, kabsch
 from .decoder import DecoderConfig, OccupancyDecoder
@@ -21,6 +21,7 @@ __all__ = [
     "UntrainedModelWarning",
     "save_checkpoint",
     "load_checkpoint",
+    "check_finite_weights",
     "load_model",
     "available_weights",
     "WEIGHTS_DIR",
@@ -96,17 +97,15 @@ def save_checkpoint(model: EquivRegModel, path: str | os.PathLike[str], **extra:
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; weights are shared files
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path, "wb") as f:
+        torch.save(payload, f)
+
+
+def check_finite_weights(model: nn.Module, path: str | os.PathLike[str]) -> None:
+    """Refuse (:class:`CheckpointError`) weights loaded from ``path`` that hold NaN or Inf (a diverged run)."""
+    for name, tensor in model.state_dict().items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise CheckpointError(f"{path}: weight {name} holds NaN or Inf values: use an earlier checkpoint")
 
 
 def load_checkpoint(path: str | os.PathLike[str]) -> EquivRegModel:
@@ -133,6 +132,7 @@ def load_checkpoint(path: str | os.PathLike[str]) -> EquivRegModel:
         model.load_state_dict(payload["state_dict"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise CheckpointError(f"{path}: incompatible checkpoint ({exc})".splitlines()[0]) from None
+    check_finite_weights(model, path)
     return model.eval()
 
 

@@ -20,15 +20,114 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
+from ..models import DECODER_PRESETS, ENCODER_PRESETS
 
 __all__ = ["StageConfig", "DataConfig", "ValConfig", "TrainConfig", "load_config", "CONFIG_DIR"]
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+#: Points per cloud: more than the encoder's k-NN graph takes (``EncoderConfig.k`` neighbours).
+MIN_POINTS = max(c.k for c in ENCODER_PRESETS.values()) + 1
+#: Ceilings of single settings, ~50-100x the paper's (batch 24, 1200 points, 2048 queries): they turn
+#: a typo such as ``1e12`` into an error naming the range; :data:`MAX_STEP_BYTES` bounds their product.
+MAX_BATCH_SIZE = 4096
+MAX_POINTS = 100_000
+MAX_QUERIES = 100_000
+#: Activation memory of a training step (forward + backward, float32) per input point and encoder
+#: channel ``H``, and per occupancy query and decoder channel; the largest of the presets' peak-RSS
+#: growth measured on CPU (2026-12): tiny 1.4 KiB/H per point, small 1.1, paper 1.05; per query
+#: tiny 0.12 KiB (simple decoder), small 0.21, paper 0.23 (cbn).
+STEP_BYTES_PER_POINT_CHANNEL = 1536
+STEP_BYTES_PER_QUERY_CHANNEL = 256
+#: One step must fit an 80 GiB GPU (H100) or a 128 GiB host with room left for the weights, the
+#: optimiser state and the allocator's slack (the paper-gpu preset needs ~15 GiB).
+MAX_STEP_BYTES = 64 * 2**30
+#: Seeds fit 32 bits, so that ``seed * 10 + stage`` (the loaders' seeds) is a valid torch and NumPy seed.
+MAX_SEED = 2**32 - 1
+
+
+@dataclass(frozen=True)
+class _Range:
+    """The interval a numeric setting (each element of a tuple) must lie in; ``None``: unbounded.
+
+    >>> 0 in _Range(0, open_lo=True), 1 in _Range(0, 1), float("nan") in _Range(), 10**400 in _Range(0)
+    (False, True, False, True)
+    """
+
+    lo: float | None = None
+    hi: float | None = None
+    open_lo: bool = False
+    open_hi: bool = False
+
+    def __contains__(self, x: float) -> bool:
+        above = self.lo is None or x > self.lo or (x == self.lo and not self.open_lo)
+        below = self.hi is None or x < self.hi or (x == self.hi and not self.open_hi)
+        return (not isinstance(x, float) or math.isfinite(x)) and above and below
+
+    def __str__(self) -> str:
+        """`` in [1, 4096]``, `` > 0``..., or nothing when unbounded."""
+        if self.lo is None:
+            return ""
+        if self.hi is None:
+            return f" {'>' if self.open_lo else '>='} {self.lo}"
+        return f" in {'(' if self.open_lo else '['}{self.lo}, {self.hi}{')' if self.open_hi else ']'}"
+
+
+def _setting(default: Any, lo: float | None = None, hi: float | None = None, *, open_lo: bool = False, open_hi: bool = False) -> Any:
+    """A dataclass field whose numbers must lie in ``lo .. hi`` (closed unless ``open_*``)."""
+    return field(default=default, metadata={"range": _Range(lo, hi, open_lo, open_hi)})
+
+
+_KIND_NAMES = {int: ("an integer", "integers"), float: ("a number", "numbers"), bool: ("true or false", "booleans"), str: ("a string", "strings")}
+
+
+def _is_kind(value: Any, hint: Any) -> bool:
+    """Whether ``value`` has the annotated type ``hint`` (an int is a float too; a bool is no number)."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is types.UnionType:
+        return any(_is_kind(value, a) for a in args)
+    if origin is tuple:
+        if not isinstance(value, tuple):
+            return False
+        if args[-1] is Ellipsis:
+            return all(_is_kind(v, args[0]) for v in value)
+        return len(value) == len(args) and all(_is_kind(v, a) for v, a in zip(value, args))
+    if hint in (int, float) and isinstance(value, bool):
+        return False
+    return isinstance(value, (int, float) if hint is float else hint)
+
+
+def _describe(hint: Any, allowed: _Range) -> str:
+    """What a field takes, in words: ``an integer in [1, 4096]``, ``a number >= 0 (or unset)``..."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is types.UnionType:
+        return f"{_describe(next(a for a in args if a is not type(None)), allowed)} (or unset)"
+    if origin is tuple:
+        plural = _KIND_NAMES[args[0]][1]
+        return f"a list of {plural}{allowed}" if args[-1] is Ellipsis else f"a list of {len(args)} {plural}{allowed}"
+    return f"{_KIND_NAMES[hint][0]}{allowed}" if hint in _KIND_NAMES else f"a table of {hint.__name__} settings"
+
+
+def _show(value: Any) -> str:
+    """A setting as the error message quotes it (tuples as lists)."""
+    return repr(list(value) if isinstance(value, tuple) else value)
+
+
+def _check_fields(obj: Any) -> None:
+    """Refuse (:class:`InputError`) a field of ``obj`` of the wrong type, not finite or out of its range."""
+    hints = typing.get_type_hints(type(obj))
+    for f in dataclasses.fields(obj):
+        value, hint, allowed = getattr(obj, f.name), hints[f.name], f.metadata.get("range", _Range())
+        numbers = [v for v in (value if isinstance(value, tuple) else (value,)) if isinstance(v, (int, float)) and not isinstance(v, bool)]
+        if not _is_kind(value, hint) or not all(v in allowed for v in numbers):
+            raise InputError(f"{f.name} = {_show(value)}: must be {_describe(hint, allowed)}")
 
 
 @dataclass(frozen=True)
@@ -59,31 +158,33 @@ class StageConfig:
             ``false`` draws them uniformly at random, as the paper.
     """
 
-    steps: int = 0
-    batch_size: int = 8
-    points: tuple[int, int] = (1024, 1024)
-    queries: int = 2048
-    noise: float = 0.01
-    lr: float = 1e-4
-    lr_min: float | None = None
-    occupancy_weight: float = 1.0
-    registration_weight: float = 0.0
-    consistency_weight: float = 0.0
-    conditioning_weight: float = 0.0
-    conditioning_target: float = 0.25
+    steps: int = _setting(0, 0)
+    batch_size: int = _setting(8, 1, MAX_BATCH_SIZE)
+    points: tuple[int, int] = _setting((1024, 1024), MIN_POINTS, MAX_POINTS)
+    queries: int = _setting(2048, 1, MAX_QUERIES)
+    noise: float = _setting(0.01, 0)
+    lr: float = _setting(1e-4, 0, open_lo=True)
+    lr_min: float | None = _setting(None, 0)
+    occupancy_weight: float = _setting(1.0, 0)
+    registration_weight: float = _setting(0.0, 0)
+    consistency_weight: float = _setting(0.0, 0)
+    conditioning_weight: float = _setting(0.0, 0)
+    conditioning_target: float = _setting(0.25, 0, 1, open_lo=True)
     match_points: bool = False
     fps: bool = False
 
     def __post_init__(self) -> None:
-        lo, hi = self.points
-        if self.steps < 0 or self.batch_size < 1 or not 21 <= lo <= hi or self.queries < 1 or self.lr <= 0:
-            raise InputError(f"bad stage settings: {self}")
-        if self.lr_min is not None and not 0 <= self.lr_min <= self.lr:
-            raise InputError(f"lr_min must lie in [0, lr]: {self}")
-        if not 0 < self.conditioning_target <= 1:
-            raise InputError(f"conditioning_target must lie in (0, 1]: {self}")
-        if min(self.occupancy_weight, self.registration_weight, self.consistency_weight, self.conditioning_weight) < 0:
-            raise InputError(f"loss weights must be >= 0: {self}")
+        _check_fields(self)
+        if self.points[0] > self.points[1]:
+            raise InputError(f"points = {_show(self.points)}: must be [low, high] with low <= high")
+        if self.lr_min is not None and self.lr_min > self.lr:
+            raise InputError(f"lr_min = {self.lr_min}: must lie in [0, lr] = [0, {self.lr}]")
+
+    def step_bytes(self, clouds: int, preset: str) -> int:
+        """Estimated activation memory of one step of this stage in ``preset`` (``clouds`` per sample)."""
+        point = STEP_BYTES_PER_POINT_CHANNEL * ENCODER_PRESETS[preset].hidden
+        query = STEP_BYTES_PER_QUERY_CHANNEL * DECODER_PRESETS[preset].hidden
+        return self.batch_size * clouds * (self.points[1] * point + self.queries * query)
 
     def learning_rate(self, step_in_stage: int) -> float:
         """The learning rate of this stage's step ``step_in_stage`` (0-based)."""
@@ -109,9 +210,14 @@ class DataConfig:
 
     sources: tuple[str, ...] = ("procedural:64",)
     split: str | None = None
-    val_fraction: float = 0.05
+    val_fraction: float = _setting(0.05, 0, 1, open_hi=True)
     scans: str | None = None
-    workers: int = 1
+    workers: int = _setting(1, 0)
+
+    def __post_init__(self) -> None:
+        _check_fields(self)
+        if not self.sources:
+            raise InputError("sources = []: name at least one source")
 
 
 @dataclass(frozen=True)
@@ -119,13 +225,12 @@ class ValConfig:
     """Validation every ``every`` steps on ``shapes`` held-out shapes: occupancy IoU and the mean
     rotation error of independently resampled pairs (``points`` each) at random rotations."""
 
-    every: int = 500
-    shapes: int = 32
-    points: int = 1024
+    every: int = _setting(500, 1)
+    shapes: int = _setting(32, 1)
+    points: int = _setting(1024, MIN_POINTS, MAX_POINTS)
 
     def __post_init__(self) -> None:
-        if min(self.every, self.shapes) < 1 or self.points < 21:
-            raise InputError(f"bad validation settings: {self}")
+        _check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -135,9 +240,9 @@ class TrainConfig:
     preset: str = "small"
     run_dir: str = "runs/small"
     init_from: str | None = None  # start a new run from these weights (a path or a shipped name)
-    seed: int = 0
-    threads: int | None = None  # torch threads per process (default: torch's choice)
-    checkpoint_every: int = 100
+    seed: int = _setting(0, 0, MAX_SEED)
+    threads: int | None = _setting(None, 1)  # torch threads per process (default: torch's choice)
+    checkpoint_every: int = _setting(100, 1)
     compile: bool = False  # torch.compile the encoder and decoder
     data: DataConfig = field(default_factory=DataConfig)
     val: ValConfig = field(default_factory=ValConfig)
@@ -148,12 +253,21 @@ class TrainConfig:
     stage3: StageConfig = field(default_factory=lambda: StageConfig(steps=0, occupancy_weight=0.0, registration_weight=1.0))
 
     def __post_init__(self) -> None:
-        if self.checkpoint_every < 1:
-            raise InputError(f"checkpoint_every must be >= 1, got {self.checkpoint_every}")
+        _check_fields(self)
+        if self.preset not in ENCODER_PRESETS:
+            raise InputError(f"preset = {self.preset!r}: choose from {', '.join(ENCODER_PRESETS)}")
         if self.stage1.steps and self.stage1.registration_weight:
             raise InputError("stage 1 trains occupancy only: its registration_weight must be 0")
         if self.stage3.steps and self.stage3.occupancy_weight:
             raise InputError("stage 3 (real scans) has no occupancy labels: its occupancy_weight must be 0")
+        for i, stage in self.stages:
+            need = stage.step_bytes(clouds=1 if i == 1 else 2, preset=self.preset)
+            if need > MAX_STEP_BYTES:
+                raise InputError(
+                    f"stage{i}: one step needs about {need / 2**30:.0f} GiB (batch_size {stage.batch_size}, points up to "
+                    f"{stage.points[1]}, {stage.queries} queries, preset {self.preset!r}), over the {MAX_STEP_BYTES // 2**30} GiB "
+                    "a step may take: lower batch_size, points or queries"
+                )
 
     @property
     def stages(self) -> list[tuple[int, StageConfig]]:
@@ -167,39 +281,42 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
 
-def _build(cls, raw: dict[str, Any], where: str):
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = set(raw) - set(fields)
+_SECTIONS = {"data": DataConfig, "val": ValConfig, "stage1": StageConfig, "stage2": StageConfig, "stage3": StageConfig}
+
+
+def _build(cls: type, raw: dict[Any, Any], path: Path, section: str = "") -> Any:
+    """``cls`` from the settings ``raw`` of ``section`` of file ``path``; errors name the file and field."""
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(str(k) for k in set(raw) - fields)
     if unknown:
-        raise InputError(f"{where}: unknown settings {sorted(unknown)}; known: {sorted(fields)}")
+        where = f"{path} [{section}]" if section else str(path)
+        raise InputError(f"{where}: unknown settings {unknown}; known: {sorted(fields)}")
     kwargs = {}
     for name, value in raw.items():
-        sub = {"data": DataConfig, "val": ValConfig, "stage1": StageConfig, "stage2": StageConfig, "stage3": StageConfig}
-        if cls is TrainConfig and name in sub:
+        if cls is TrainConfig and name in _SECTIONS:
             if value is None:  # an empty YAML section
                 value = {}
             if not isinstance(value, dict):
-                raise InputError(f"{where}: [{name}] must be a table of settings")
+                raise InputError(f"{path}: [{name}] must be a table of settings")
             base = dataclasses.asdict(getattr(TrainConfig(), name))
-            value = _build(sub[name], {**base, **value}, f"{where} [{name}]")
+            value = _build(_SECTIONS[name], {**base, **value}, path, name)
         elif isinstance(value, list):
             value = tuple(value)
         kwargs[name] = value
     try:
         return cls(**kwargs)
-    except TypeError as exc:
-        raise InputError(f"{where}: {exc}") from None
+    except InputError as exc:
+        raise InputError(f"{path}: {section + '.' if section else ''}{exc}") from None
 
 
-def load_config(path_or_name: str | Path, overrides: dict[str, Any] | None = None) -> TrainConfig:
-    """Read a TOML or YAML config file, or a shipped one by name (``small``, ``tiny``, ``paper-gpu``...)."""
-    path = Path(path_or_name)
-    if not path.exists() and (CONFIG_DIR / f"{path_or_name}.toml").is_file():
-        path = CONFIG_DIR / f"{path_or_name}.toml"
-    if not path.is_file():
-        shipped = ", ".join(sorted(p.stem for p in CONFIG_DIR.glob("*.toml")))
-        raise InputError(f"{path}: no such config file (shipped configs: {shipped})")
-    text = path.read_text()
+def _read(path: Path) -> dict[Any, Any]:
+    """The settings table of a TOML or YAML file (``.yaml``/``.yml``); :class:`InputError` if unreadable."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start})") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
     try:
         if path.suffix.lower() in (".yaml", ".yml"):
             import yaml
@@ -208,9 +325,26 @@ def load_config(path_or_name: str | Path, overrides: dict[str, Any] | None = Non
         else:
             raw = tomllib.loads(text)
     except Exception as exc:  # tomllib.TOMLDecodeError, yaml.YAMLError
-        raise InputError(f"{path}: cannot parse ({str(exc).splitlines()[0]})") from None
+        problem, mark = getattr(exc, "problem", None), getattr(exc, "problem_mark", None)  # YAML's parts
+        reason = f"{problem} at line {mark.line + 1}" if problem and mark else (str(exc).splitlines() or [type(exc).__name__])[0]
+        raise InputError(f"{path}: cannot parse ({reason})") from None
     if not isinstance(raw, dict):
         raise InputError(f"{path}: expected a table of settings")
+    return raw
+
+
+def load_config(path_or_name: str | Path, overrides: dict[str, Any] | None = None) -> TrainConfig:
+    """Read a TOML or YAML config file, or a shipped one by name (``small``, ``tiny``, ``paper-gpu``...).
+
+    Every setting is checked here (type, finite, range): :class:`InputError` names the file and field.
+    """
+    path = Path(path_or_name)
+    if not path.exists() and (CONFIG_DIR / f"{path_or_name}.toml").is_file():
+        path = CONFIG_DIR / f"{path_or_name}.toml"
+    if not path.is_file():
+        shipped = ", ".join(sorted(p.stem for p in CONFIG_DIR.glob("*.toml")))
+        raise InputError(f"{path}: no such config file (shipped configs: {shipped})")
+    raw = _read(path)
     for key, value in (overrides or {}).items():
         raw[key] = value
-    return _build(TrainConfig, raw, str(path))
+    return _build(TrainConfig, raw, path)

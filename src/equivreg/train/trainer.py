@@ -1,7 +1,8 @@
 """The training loop: stages 1 → 2 → 3, resumable checkpoints, validation, metrics, DDP.
 
 Run state lives in ``run_dir``: ``last.pt`` (everything needed to continue: model, optimiser, step,
-RNG), ``best.pt`` (best validation so far), ``metrics.csv`` and TensorBoard events under ``tb/``.
+RNG), ``best.pt`` (best validation so far), ``metrics.csv``, TensorBoard events under ``tb/`` and
+``.lock``, locked by the one ``train`` that uses the folder (a second one is refused).
 Checkpoints are written atomically every ``checkpoint_every`` steps and at every stage end, so a run
 killed at any moment loses at most one interval. Both files are ordinary equivreg checkpoints
 (``--weights runs/x/best.pt``), loaded with ``weights_only=True``.
@@ -12,8 +13,10 @@ Under ``torchrun`` every process trains on its own shard of batches; gradients a
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
+import fcntl
 import math
 import os
 import time
@@ -27,12 +30,14 @@ import torch.distributed as dist
 from torch import nn
 from tqdm import tqdm
 
+from .._files import atomic_write
 from ..data.datasets import ConcatShapes, ShapeDataset, ShapeSubset, open_dataset
 from ..data.scans import SEVEN_SCENES_TEST_FROM
 from ..data.loaders import EpochBatches, OccupancySamples, PairSamples, RandomCounts, ScanPairSamples
 from ..errors import CheckpointError, InputError
 from ..geometry import rotation_error_deg
 from ..models import DECODER_PRESETS, ENCODER_PRESETS, EquivRegModel, save_checkpoint
+from ..models.model import check_finite_weights
 from .config import DataConfig, StageConfig, TrainConfig
 from .losses import conditioning_loss, consistency_loss, occupancy_iou, occupancy_loss, registration_loss
 
@@ -42,6 +47,8 @@ METRIC_FIELDS = [
     "step", "stage", "loss", "occupancy_loss", "registration_loss", "consistency_loss", "conditioning_loss", "rotation_error_deg", "sv2_over_sv1", "sv3_over_sv1",
     "lr", "seconds_per_step", "val_iou", "val_rotation_error_deg",
 ]
+#: The file in ``run_dir`` that one ``train`` at a time holds a ``flock`` on (the holder's pid inside).
+LOCK_NAME = ".lock"
 
 
 class _Step(nn.Module):
@@ -154,8 +161,6 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, *, progress: bool = True) -> None:
         self.cfg = cfg
-        if cfg.preset not in ENCODER_PRESETS:
-            raise InputError(f"unknown preset {cfg.preset!r}: choose from {', '.join(ENCODER_PRESETS)}")
         if not cfg.stages:
             raise InputError("every stage has steps = 0: nothing to train")
         self.distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
@@ -260,6 +265,7 @@ class Trainer:
             raise CheckpointError(f"{path}: the run was started with other {', '.join(changed)} settings: use another run_dir")
         try:
             self.model.load_state_dict(payload["state_dict"])
+            check_finite_weights(self.model, path)
             self.optimizer.load_state_dict(payload["optimizer"])
             self.step, self.best = int(payload["step"]), dict(payload.get("best", {}))
             torch.set_rng_state(payload["rng"].cpu())
@@ -269,17 +275,18 @@ class Trainer:
     # --- logging ----------------------------------------------------------------------------------
 
     def _open_metrics(self):
+        """``metrics.csv`` for appending, cut back (atomically) to the rows of the steps done."""
         path = self.run_dir / "metrics.csv"
         rows = []
-        if path.is_file():  # drop what came after the checkpoint we resume from
+        if path.is_file():  # drop what came after the checkpoint we resume from, and stray lines
             with open(path, newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= self.step]
-        f = open(path, "w", newline="")
-        writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
-        writer.writeheader()
-        writer.writerows(rows)
-        f.flush()
-        return f, writer
+                rows = [r for r in csv.DictReader(f) if (r.get("step") or "").isdigit() and int(r["step"]) <= self.step]
+        with atomic_write(path, newline="") as out:
+            rewrite = csv.DictWriter(out, fieldnames=METRIC_FIELDS)
+            rewrite.writeheader()
+            rewrite.writerows(rows)
+        f = open(path, "a", newline="")  # one line per step from here: appends
+        return f, csv.DictWriter(f, fieldnames=METRIC_FIELDS)
 
     def _tensorboard(self):
         try:
@@ -317,9 +324,21 @@ class Trainer:
     # --- the loop ---------------------------------------------------------------------------------
 
     def run(self) -> dict[str, Any]:
-        """Train (resuming from ``run_dir/last.pt`` if there is one) to the last step."""
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        self._resume()
+        """Train (resuming from ``run_dir/last.pt`` if there is one) to the last step.
+
+        Rank 0 holds ``run_dir``'s lock throughout: a second ``train`` on the folder is refused.
+        """
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:  # a file in the way, no permission
+            why = "it is a file" if self.run_dir.is_file() else exc.strerror
+            raise InputError(f"{self.run_dir}: cannot use it as the run folder ({why})") from None
+        with _lock(self.run_dir) if self.rank == 0 else contextlib.nullcontext():
+            self._resume()
+            return self._train()
+
+    def _train(self) -> dict[str, Any]:
+        """The loop from ``self.step`` (resumed) to the last step; rank 0 logs metrics."""
         total = self.cfg.total_steps
         metrics_file = writer = tb = None
         if self.rank == 0:
@@ -399,6 +418,30 @@ class Trainer:
             self._save("best.pt")
             self._save("last.pt")  # so that a resumed run knows this best
         return result
+
+
+@contextlib.contextmanager
+def _lock(run_dir: Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``run_dir/.lock`` while the block runs (the OS drops it if we die).
+
+    :class:`InputError` names the holder's pid if another process has it.
+    """
+    path = run_dir / LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot lock the run folder ({exc.strerror})") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            pid = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            raise InputError(f"{run_dir} is in use by another equivreg train (pid {pid})") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def train(cfg: TrainConfig, *, progress: bool = True) -> dict[str, Any]:
