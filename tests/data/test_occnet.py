@@ -1,7 +1,21 @@
+import errno
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from equivreg.data.occnet import ShapeRecord, is_occnet_shape, occnet_normalization, read_occnet_shape, write_occnet_shape
+from equivreg._files import TMP_SUFFIX
+from equivreg.data.occnet import (
+    SHAPE_MARKER,
+    ShapeRecord,
+    is_occnet_shape,
+    occnet_normalization,
+    read_occnet_shape,
+    remove_interrupted_writes,
+    write_occnet_shape,
+    written_by_equivreg,
+)
 from equivreg.errors import InputError
 
 
@@ -46,3 +60,44 @@ def test_normalization_matches_occnet():
     assert np.allclose(loc, [1, 0.5, 0.5]) and scale == pytest.approx(2 / 0.9)
     with pytest.raises(InputError):
         occnet_normalization(np.zeros(3), np.zeros(3))
+
+
+def test_a_folder_equivreg_did_not_write_is_never_replaced(tmp_path):
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "thesis.tex").write_text("years of work")
+    with pytest.raises(InputError, match="not written by equivreg"):
+        write_occnet_shape(tmp_path / "s", record())
+    assert [p.name for p in tmp_path.iterdir()] == ["s"] and (tmp_path / "s" / "thesis.tex").read_text() == "years of work"
+    write_occnet_shape(tmp_path / "t", record())
+    assert written_by_equivreg(tmp_path / "t") and not written_by_equivreg(tmp_path / "s")
+
+
+def test_only_the_leftovers_of_killed_writes_are_cleaned(tmp_path):
+    killed = tmp_path / f".s.k1{TMP_SUFFIX}"  # what a write killed after its first file leaves
+    killed.mkdir()
+    (killed / SHAPE_MARKER).touch()
+    (killed / "pointcloud.npz").write_bytes(b"partial")
+    (tmp_path / f".t.k2{TMP_SUFFIX}").mkdir()  # killed before its marker
+    foreign = [tmp_path / ".my.data", tmp_path / f".u.k3{TMP_SUFFIX}", tmp_path / "s"]  # no marker inside
+    for folder in foreign:
+        folder.mkdir()
+        (folder / "thesis.tex").write_text("keep me")
+    remove_interrupted_writes(tmp_path)
+    assert sorted(tmp_path.iterdir()) == sorted(foreign) and all((f / "thesis.tex").is_file() for f in foreign)
+
+
+def test_a_failed_replacement_keeps_the_old_version(tmp_path, monkeypatch):
+    write_occnet_shape(tmp_path / "s", record())
+    before = (tmp_path / "s" / "points.npz").read_bytes()
+    real_replace = os.replace
+
+    def failing(src, dst):
+        if Path(dst) == tmp_path / "s" and Path(src).name.endswith(TMP_SUFFIX):
+            raise OSError(errno.EIO, os.strerror(errno.EIO))
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", failing)
+    new = record()
+    with pytest.raises(OSError):
+        write_occnet_shape(tmp_path / "s", ShapeRecord("s", new.surface, queries=new.queries[:10], occupancy=new.occupancy[:10]))
+    assert [p.name for p in tmp_path.iterdir()] == ["s"] and (tmp_path / "s" / "points.npz").read_bytes() == before

@@ -4,6 +4,7 @@ One folder per shape::
 
     <shape>/pointcloud.npz   points [S, 3], normals [S, 3], loc [3], scale []
     <shape>/points.npz       points [Q, 3] float16, occupancies packbits(bool [Q]), loc [3], scale []
+    <shape>/.equivreg-shape  marker: equivreg wrote this folder (and may replace it)
 
 Coordinates are normalised as OccNet does: ``x' = (x − loc) / scale`` with ``loc`` the bounding-box
 centre and ``scale = max extent / (1 − padding)``; queries lie uniformly in the cube
@@ -18,14 +19,29 @@ import os
 import shutil
 import tempfile
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from .._files import TMP_SUFFIX
 from ..errors import InputError
 
-__all__ = ["ShapeRecord", "occnet_normalization", "write_occnet_shape", "read_occnet_shape", "is_occnet_shape"]
+__all__ = [
+    "SHAPE_MARKER",
+    "ShapeRecord",
+    "occnet_normalization",
+    "write_occnet_shape",
+    "read_occnet_shape",
+    "is_occnet_shape",
+    "written_by_equivreg",
+    "remove_interrupted_writes",
+]
+
+#: File in every folder :func:`write_occnet_shape` makes, written first: the proof that equivreg
+#: wrote the folder, so that only such folders are ever replaced or cleaned up.
+SHAPE_MARKER = ".equivreg-shape"
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,15 +88,40 @@ def is_occnet_shape(folder: str | os.PathLike[str]) -> bool:
     return (f / "pointcloud.npz").is_file() and (f / "points.npz").is_file()
 
 
-def write_occnet_shape(folder: str | os.PathLike[str], record: ShapeRecord, meta: dict | None = None) -> None:
+def written_by_equivreg(folder: str | os.PathLike[str]) -> bool:
+    """True when ``folder`` carries :data:`SHAPE_MARKER`: :func:`write_occnet_shape` made it."""
+    return (Path(folder) / SHAPE_MARKER).is_file()
+
+
+def _temporary_sibling(folder: Path) -> Path:
+    """A new hidden folder ``.<name>.<random>.equivreg-tmp`` beside ``folder``, marked as equivreg's."""
+    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=TMP_SUFFIX, dir=folder.parent))
+    (tmp / SHAPE_MARKER).write_text("written by equivreg\n")  # first: even a killed write is provably ours
+    return tmp
+
+
+def write_occnet_shape(
+    folder: str | os.PathLike[str],
+    record: ShapeRecord,
+    meta: dict | None = None,
+    *,
+    replaceable: Callable[[Path], bool] = written_by_equivreg,
+) -> None:
     """Write ``record`` (and ``meta`` as ``meta.json``) to ``folder`` atomically: a hidden temporary
-    sibling folder is renamed into place, so a folder either is complete or does not exist."""
+    sibling folder is renamed into place, so a folder either is complete or does not exist.
+
+    An existing ``folder`` is replaced only when ``replaceable(folder)`` proves it equivreg's own
+    (by default: it carries :data:`SHAPE_MARKER`); anything else there raises :class:`InputError`
+    and is left untouched.
+    """
     if record.queries is None:
         raise InputError(f"{record.name}: no labelled queries to write")
     folder = Path(folder)
+    if os.path.lexists(folder) and not replaceable(folder):
+        raise InputError(f"{folder} exists and was not written by equivreg; move it or write elsewhere")
     folder.parent.mkdir(parents=True, exist_ok=True)
     loc = np.zeros(3) if record.loc is None else np.asarray(record.loc, dtype=np.float64)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+    tmp = _temporary_sibling(folder)
     try:
         np.savez(
             tmp / "pointcloud.npz",
@@ -98,12 +139,35 @@ def write_occnet_shape(folder: str | os.PathLike[str], record: ShapeRecord, meta
         )
         if meta is not None:
             (tmp / "meta.json").write_text(json.dumps(meta))
-        if folder.exists():
-            shutil.rmtree(folder)
-        os.replace(tmp, folder)
+        _rename_into_place(tmp, folder)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _rename_into_place(tmp: Path, folder: Path) -> None:
+    """Rename ``tmp`` onto ``folder``. An old ``folder`` (already proven replaceable) is first moved
+    into a marked temporary folder and removed last, so no moment loses both versions."""
+    if not os.path.lexists(folder):
+        os.replace(tmp, folder)  # fails, touching nothing, if a non-empty folder appeared meanwhile
+        return
+    old = _temporary_sibling(folder)
+    os.replace(folder, old / folder.name)
+    try:
+        os.replace(tmp, folder)
+    except BaseException:
+        os.replace(old / folder.name, folder)  # keep the old version
+        raise
+    finally:
+        shutil.rmtree(old)
+
+
+def remove_interrupted_writes(parent: str | os.PathLike[str]) -> None:
+    """Remove from ``parent`` the temporary folders that killed :func:`write_occnet_shape` calls left:
+    those named ``.*.equivreg-tmp`` that carry :data:`SHAPE_MARKER` or are empty. Nothing else."""
+    for tmp in Path(parent).glob(f".*{TMP_SUFFIX}"):
+        if tmp.is_dir() and not tmp.is_symlink() and (written_by_equivreg(tmp) or not any(tmp.iterdir())):
+            shutil.rmtree(tmp)
 
 
 def read_occnet_shape(folder: str | os.PathLike[str], *, category: str | None = None, split: str | None = None) -> ShapeRecord:

@@ -8,28 +8,44 @@ atomically. Shapes already complete in the output folder are skipped, so an inte
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import ctypes
 import hashlib
 import json
+import multiprocessing
 import os
-import shutil
+import signal
+import sys
+import threading
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from .._files import atomic_write, atomic_write_text
 from ..errors import InputError
+from .occnet import (
+    ShapeRecord,
+    is_occnet_shape,
+    occnet_normalization,
+    remove_interrupted_writes,
+    write_occnet_shape,
+    written_by_equivreg,
+)
 from .sampling import evenly_spaced
-from .occnet import ShapeRecord, is_occnet_shape, occnet_normalization, write_occnet_shape
 from .shapes import procedural_shape
 from .sources import RawShape, discover
 
 __all__ = ["PrepareConfig", "PrepareReport", "label_shape", "prepare"]
+
+#: Keys of the ``meta.json`` prepare writes into every shape folder.
+_META_KEYS = ("name", "category", "split", "source", "repaired")
+_PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>: ask the kernel for a signal when the parent dies
 
 
 @dataclass(frozen=True)
@@ -108,16 +124,48 @@ class PrepareReport:
 
 
 def _work(raw: RawShape, out: str, cfg: PrepareConfig) -> tuple[str, str, str]:
-    """Worker: ``(name, status, reason)`` with status written | repaired | rejected."""
+    """Worker: ``(name, status, reason)`` with status written | repaired | rejected | unwritable."""
     try:
         record, repaired = label_shape(raw, cfg)
-        meta = {"name": raw.name, "category": raw.category, "split": raw.split, "source": raw.source, "repaired": repaired}
-        write_occnet_shape(Path(out) / raw.name, record, meta)
-        return raw.name, "repaired" if repaired else "written", ""
     except InputError as exc:
         return raw.name, "rejected", str(exc)
     except Exception as exc:  # a broken file must not stop a long run: report it
         return raw.name, "rejected", f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    folder = Path(out) / raw.name
+    meta = dict(zip(_META_KEYS, (raw.name, raw.category, raw.split, raw.source, repaired)))
+    try:
+        write_occnet_shape(folder, record, meta, replaceable=_prepared_here)
+    except InputError as exc:  # a foreign folder of that name appeared meanwhile
+        return raw.name, "rejected", str(exc)
+    except OSError as exc:  # no shape will fare better (disk full, permissions): stop the run
+        return raw.name, "unwritable", _cannot_write(exc, folder)
+    return raw.name, "repaired" if repaired else "written", ""
+
+
+def _prepared_here(folder: Path) -> bool:
+    """True when prepare wrote ``folder``: it carries write_occnet_shape's marker, or (folders of
+    versions before the marker) it holds prepare's ``meta.json`` naming it."""
+    if written_by_equivreg(folder):
+        return True
+    try:
+        meta = json.loads((folder / "meta.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(meta, dict) and set(meta) == set(_META_KEYS) and meta["name"] == folder.name
+
+
+def _cannot_write(exc: OSError, path: Path) -> str:
+    """One line naming the file an OSError is about (``path`` when it names none)."""
+    return f"{exc.filename or path}: cannot write ({exc.strerror or exc})"
+
+
+@contextlib.contextmanager
+def _writing(out: Path) -> Iterator[None]:
+    """Turn an OSError while writing into ``out`` into a one-line :class:`InputError`."""
+    try:
+        yield
+    except OSError as exc:
+        raise InputError(_cannot_write(exc, out)) from None
 
 
 def prepare(
@@ -135,7 +183,10 @@ def prepare(
     ``split`` keeps one split of sources that have them (ModelNet); ``limit`` takes that many shapes
     evenly spread over the source. Resumable: complete shape folders are skipped (a folder with other settings in its
     ``prepare_config.json`` is refused). Writes ``rejected.csv`` (name, reason) and the split lists
-    ``train.lst`` / ``test.lst`` (OccNet's) for the shapes that have a split.
+    ``train.lst`` / ``test.lst`` (OccNet's) for the shapes that have a split, each atomically.
+
+    Removes or replaces only what it can prove it wrote: a shape whose folder exists without that
+    proof is rejected, and a folder not prepared before must not hold files of prepare's names.
     """
     cfg = cfg or PrepareConfig()
     if limit is not None and limit < 1:
@@ -145,33 +196,32 @@ def prepare(
         raise InputError(f"{source}: no shapes in split {split!r}")
     shapes = [shapes[i] for i in evenly_spaced(len(shapes), limit)]
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    _check_config(out, cfg)
-    for stale in out.glob(".*.*"):  # temporary folders of writes that were killed
-        if stale.is_dir():
-            shutil.rmtree(stale, ignore_errors=True)
+    if os.path.lexists(out) and not out.is_dir():
+        raise InputError(f"{out} exists and is not a folder; choose another --out")
+    with _writing(out):
+        out.mkdir(parents=True, exist_ok=True)
+        _claim(out, cfg, {s.split for s in shapes if s.split})
+        remove_interrupted_writes(out)
     report = PrepareReport()
-    todo = []
-    for raw in shapes:
-        if is_occnet_shape(out / raw.name):
-            report.skipped.append(raw.name)
-        else:
-            todo.append(raw)
+    todo = _plan(shapes, out, report)
     workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
     with tqdm(total=len(todo), desc="prepare", unit="shape", disable=None if progress else True) as bar:
-        for res in _run(todo, str(out), cfg, workers):
-            _record(report, res)
-            bar.update()
-    with open(out / "rejected.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["name", "reason"])
-        w.writerows(report.rejected)
-    _write_split_lists(out)
+        with contextlib.closing(_run(todo, str(out), cfg, workers)) as results:
+            for res in results:
+                _record(report, res)
+                bar.update()
+    with _writing(out):
+        with atomic_write(out / "rejected.csv", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["name", "reason"])
+            w.writerows(report.rejected)
+        _write_split_lists(out)
     return report
 
 
-def _check_config(out: Path, cfg: PrepareConfig) -> None:
-    """Resuming with other settings would mix two kinds of data in one folder: refuse."""
+def _claim(out: Path, cfg: PrepareConfig, splits: set[str]) -> None:
+    """Refuse a folder prepared with other settings (two kinds of data would mix) and, in a folder
+    not prepared before, files of the names prepare writes; then record the settings."""
     path = out / "prepare_config.json"
     if path.is_file():
         try:
@@ -180,8 +230,28 @@ def _check_config(out: Path, cfg: PrepareConfig) -> None:
             old = None
         if old != asdict(cfg):
             raise InputError(f"{out}: prepared with other settings ({path}); use the same settings or another --out")
-    else:
-        path.write_text(json.dumps(asdict(cfg), indent=2))
+        return
+    ours = ["rejected.csv", *(f"{split}.lst" for split in sorted(splits))]
+    foreign = [name for name in ours if os.path.lexists(out / name)]
+    if foreign:
+        raise InputError(f"{out}: holds {', '.join(foreign)} not written by equivreg prepare; move it or choose another --out")
+    atomic_write_text(path, json.dumps(asdict(cfg), indent=2))
+
+
+def _plan(shapes: list[RawShape], out: Path, report: PrepareReport) -> list[RawShape]:
+    """The shapes still to write; complete folders of prepare are skipped, foreign ones rejected untouched."""
+    todo = []
+    for raw in shapes:
+        folder = out / raw.name
+        if not os.path.lexists(folder):
+            todo.append(raw)
+        elif not _prepared_here(folder):
+            report.rejected.append((raw.name, f"{folder} exists and was not written by equivreg prepare; move it or choose another --out"))
+        elif is_occnet_shape(folder):
+            report.skipped.append(raw.name)
+        else:
+            todo.append(raw)
+    return todo
 
 
 def _run(todo: list[RawShape], out: str, cfg: PrepareConfig, workers: int) -> Iterator[tuple[str, str, str]]:
@@ -192,34 +262,72 @@ def _run(todo: list[RawShape], out: str, cfg: PrepareConfig, workers: int) -> It
         for raw in todo:
             yield _work(raw, out, cfg)
         return
-    spawn = get_context("spawn")
     queue = list(reversed(todo))
     while queue:
         suspects: list[RawShape] = []
-        with ProcessPoolExecutor(workers, mp_context=spawn) as pool:
+        with _pool(workers) as pool:
             running = {}
-            while (queue or running) and not suspects:
-                while queue and len(running) < 2 * workers:
-                    raw = queue.pop()
-                    running[pool.submit(_work, raw, out, cfg)] = raw
-                done, _ = wait(running, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    raw = running.pop(fut)
-                    try:
-                        yield fut.result()
-                    except BrokenProcessPool:
-                        suspects.append(raw)
+            try:
+                while (queue or running) and not suspects:
+                    while queue and len(running) < 2 * workers:
+                        raw = queue.pop()
+                        running[pool.submit(_work, raw, out, cfg)] = raw
+                    done, _ = wait(running, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        raw = running.pop(fut)
+                        try:
+                            yield fut.result()
+                        except BrokenProcessPool:
+                            suspects.append(raw)
+            finally:  # also when the caller stops early: start no queued shape (the with waits for those in flight)
+                pool.shutdown(wait=False, cancel_futures=True)
             suspects.extend(running.values())
         for raw in suspects:
-            with ProcessPoolExecutor(1, mp_context=spawn) as alone:
+            with _pool(1) as alone:
                 try:
                     yield alone.submit(_work, raw, out, cfg).result()
                 except BrokenProcessPool:
                     yield raw.name, "rejected", "its worker process died (a crash in a native library, or out of memory)"
 
 
+def _pool(workers: int) -> ProcessPoolExecutor:
+    """Fresh (spawned) worker processes that end when this process dies."""
+    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_die_with_parent)
+
+
+def _die_with_parent() -> None:
+    """Pool initializer: end this worker as soon as its parent dies, even by SIGKILL, instead of
+    computing on for nobody. On Linux the kernel kills it (prctl PR_SET_PDEATHSIG); elsewhere, or
+    where that fails, :func:`_exit_with_parent` watches."""
+    if sys.platform.startswith("linux"):
+        try:
+            armed = ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
+        except (OSError, AttributeError):  # no libc prctl (another C library)
+            armed = False
+        if armed:
+            if not multiprocessing.parent_process().is_alive():  # it died before prctl took effect
+                os._exit(1)
+            return
+    _exit_with_parent()
+
+
+def _exit_with_parent() -> None:
+    """Start a daemon thread that ends this spawned process when its parent dies (portable: it
+    waits on multiprocessing's parent sentinel, a pipe or handle that the parent's death closes)."""
+    parent = multiprocessing.parent_process()
+
+    def watch() -> None:
+        parent.join()
+        os._exit(1)
+
+    threading.Thread(target=watch, name="equivreg-exit-with-parent", daemon=True).start()
+
+
 def _record(report: PrepareReport, res: tuple[str, str, str]) -> None:
+    """Add one result of :func:`_work` to ``report``; an unwritable output ends the run."""
     name, status, reason = res
+    if status == "unwritable":
+        raise InputError(reason)
     if status == "rejected":
         report.rejected.append((name, reason))
         return
@@ -229,10 +337,13 @@ def _record(report: PrepareReport, res: tuple[str, str, str]) -> None:
 
 
 def _write_split_lists(out: Path) -> None:
+    """``<split>.lst`` (OccNet's) for the complete shape folders prepare wrote into ``out``."""
     splits: dict[str, list[str]] = {}
     for meta_path in sorted(out.glob("*/meta.json")):
-        meta = json.loads(meta_path.read_text())
-        if meta.get("split") and is_occnet_shape(meta_path.parent):
-            splits.setdefault(meta["split"], []).append(meta["name"])
+        folder = meta_path.parent
+        if _prepared_here(folder) and is_occnet_shape(folder):
+            meta = json.loads(meta_path.read_text())
+            if meta.get("split"):
+                splits.setdefault(meta["split"], []).append(meta["name"])
     for split, names in splits.items():
-        (out / f"{split}.lst").write_text("\n".join(names) + "\n")
+        atomic_write_text(out / f"{split}.lst", "\n".join(names) + "\n")
