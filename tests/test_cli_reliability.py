@@ -122,3 +122,47 @@ def test_closed_stdout_is_no_traceback(tmp_path):
     err = proc.stderr.read()
     assert proc.wait(timeout=300) == 2
     assert "Traceback" not in err and "Exception ignored" not in err and "output closed" in err
+
+
+def test_plot_draws_before_and_after(tmp_path, capsys):
+    P = asymmetric_cloud(300, seed=4)
+    np.save(tmp_path / "s.npy", P)
+    np.save(tmp_path / "t.npy", rotated(P, seed=5)[0])
+    picture = tmp_path / "fit.png"
+    code, out, err = run(capsys, "register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--plot", str(picture),
+                         "--weights", "init:tiny")
+    assert code == 0, err
+    assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"picture written to {picture}" in out
+    code, _, err = run(capsys, "register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--plot", str(tmp_path / "fit.jpg"))
+    assert code == 2 and "ending in .png" in one_error_line(err)
+
+
+def test_output_of_a_mesh_is_the_moved_mesh(tmp_path, capsys):
+    import trimesh
+
+    from equivreg.data import procedural_mesh
+
+    mesh = procedural_mesh("blob", seed=6)
+    mesh.export(tmp_path / "m.off")
+    moved, R, t = rotated(np.asarray(mesh.vertices), seed=7)
+    np.save(tmp_path / "t.npy", np.asarray(mesh.vertices) @ R.T + t)
+    code, out, err = run(capsys, "register", str(tmp_path / "m.off"), str(tmp_path / "t.npy"), "--output", str(tmp_path / "a.obj"),
+                         "--json", "--weights", "init:tiny")
+    assert code == 0, err
+    T = np.asarray(json.loads(out)["transformation"])
+    written = trimesh.load(tmp_path / "a.obj", process=False)
+    assert len(written.faces) == len(mesh.faces)
+    assert np.allclose(written.vertices, np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3], atol=1e-5)
+    code, _, err = run(capsys, "register", str(tmp_path / "t.npy"), str(tmp_path / "m.off"), "--output", str(tmp_path / "a.obj"))
+    assert code == 2 and "PLY cloud" in one_error_line(err)  # a cloud source writes a cloud
+
+
+def test_rows_with_nan_are_dropped_with_a_warning(tmp_path, capsys):
+    P = asymmetric_cloud(200, seed=8)
+    holes = P.copy()
+    holes[::10] = np.nan  # an organised depth-camera cloud: invalid pixels as NaN rows
+    np.save(tmp_path / "s.npy", holes)
+    np.save(tmp_path / "t.npy", rotated(P, seed=9)[0])
+    code, out, err = run(capsys, "register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--json", "--weights", "init:tiny")
+    assert code == 0 and "dropped 20 of 200 points with NaN or Inf" in err
+    assert json.loads(out)["points"][0] == 180

@@ -12,20 +12,27 @@ Typical use::
     result.ambiguous  # another pose fits nearly as well (a symmetric shape)
 """
 
-from .errors import CheckpointError, DegenerateInputError, EquivregError, InputError
-from .io import read_points, write_ply
-from .models import EquivRegModel, UntrainedModelWarning, available_weights, load_model
-from .registration import CloudLike, RegistrationOptions, RegistrationResult, register, register_many
+from .errors import CheckpointError, DegenerateInputError, EquivregError, InputError, InvalidPointsWarning, UntrainedModelWarning
 
 __version__ = "0.1.0"
 
+# The rest loads on first use (PEP 562), so that ``import equivreg`` and the CLI's ``--help`` stay
+# fast and registering never imports training or data preparation.
+_LAZY = {
+    "read_points": ".io", "write_ply": ".io",
+    "EquivRegModel": ".models", "available_weights": ".models", "load_model": ".models",
+    "CloudLike": ".registration", "RegistrationOptions": ".registration", "RegistrationResult": ".registration",
+    "register": ".registration", "register_many": ".registration",
+}
+
 __all__ = [
+    "CheckpointError",
     "CloudLike",
     "DegenerateInputError",
     "EquivRegModel",
     "EquivregError",
-    "CheckpointError",
     "InputError",
+    "InvalidPointsWarning",
     "RegistrationOptions",
     "RegistrationResult",
     "UntrainedModelWarning",
@@ -36,3 +43,17 @@ __all__ = [
     "register_many",
     "write_ply",
 ]
+
+
+def __getattr__(name: str):  # noqa: ANN202
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'equivreg' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

@@ -19,18 +19,20 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .errors import EquivregError, InputError
+from .errors import EquivregError, InputError, UntrainedModelWarning
 from ._files import atomic_write_text
 from .io import check_readable
-from .models import ENCODER_PRESETS, UntrainedModelWarning, available_weights, load_model
-from .models.model import DEFAULT_WEIGHTS
 
-WEIGHTS_HELP = (
-    "weights to use: a checkpoint path, 'default' (now %s), a shipped name (%s), or 'init:PRESET' for the "
-    "seeded untrained encoder of a preset (%s)"
-    % (DEFAULT_WEIGHTS, ", ".join(n for n in available_weights() if n != "default" and not n.startswith("init:")) or "none yet",
-       ", ".join(ENCODER_PRESETS))
-)
+# torch and the models load only when a command needs them: `--help` and `--version` stay instant.
+WEIGHTS_HELP = ("weights to use: 'default', a shipped name, 'init:PRESET' (the seeded untrained encoder of a preset: "
+                "a baseline), or a checkpoint path; `equivreg weights` lists the names")
+
+
+def load_model(weights: str):  # noqa: ANN201
+    """:func:`equivreg.models.load_model`, imported on first use."""
+    from .models import load_model as load
+
+    return load(weights)
 
 
 def _warn(message: str) -> None:
@@ -125,7 +127,10 @@ def build_parser() -> argparse.ArgumentParser:
     reg.add_argument("source", nargs="?", help="source cloud or mesh file")
     reg.add_argument("target", nargs="?", help="target cloud or mesh file")
     reg.add_argument("--pairs", metavar="PAIRS.csv", help="register every row of a CSV with columns source,target (batched)")
-    reg.add_argument("--output", metavar="ALIGNED.ply", help="write the source, moved onto the target, as a PLY file")
+    reg.add_argument("--output", metavar="ALIGNED", help="write the source moved onto the target: a PLY cloud, or for a mesh "
+                     "source the moved mesh (any mesh suffix: .ply .obj .off .stl .glb); never one of the inputs")
+    reg.add_argument("--plot", metavar="PICTURE.png", help="draw both clouds before and after, from three sides (PNG; "
+                     "needs matplotlib)")
     reg.add_argument("--json", action="store_true", help="print JSON (one object per pair and line) instead of text")
     reg.add_argument("--batch", type=_int_at_least(1), default=16, metavar="B",
                      help="--pairs: pairs registered together; each batch's lines print as soon as it is done (default 16)")
@@ -197,6 +202,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--plot", metavar="OUT.png", help="plot error against max angle per method")
     bench.add_argument("--out", default="docs", help="for 'all': where results.md, plots/ and json/ go (default docs)")
     bench.add_argument("--seed", type=SEED, default=0)
+
+    sub.add_parser("weights", help="list the weights names --weights accepts (shipped, with their model cards, and presets)",
+                   description="List 'default', the shipped weights (each with its model card) and the untrained presets.")
 
     demo = sub.add_parser(
         "demo",
@@ -288,17 +296,26 @@ def _warn_result(res) -> None:  # noqa: ANN001
 
 
 def _check_output(args: argparse.Namespace) -> None:
-    """``--output`` must be a new file or an old output, never one of the inputs."""
-    if not args.output:
-        return
-    out = Path(args.output)
-    for given in (args.source, args.target):
-        if out.exists() and Path(given).exists() and os.path.samefile(out, given):
-            raise InputError(f"{out}: --output would overwrite an input file; choose another name")
-    if out.suffix.lower() != ".ply":
-        raise InputError(f"{out}: --output writes a PLY point cloud; give a name ending in .ply")
-    if not out.parent.is_dir():
-        raise InputError(f"{out}: folder {out.parent} does not exist")
+    """``--output`` must be a new file or an old output, never one of the inputs; ``--plot`` a PNG."""
+    from .io import MESH_SUFFIXES, is_mesh_file
+
+    for option, value in (("--output", args.output), ("--plot", args.plot)):
+        if not value:
+            continue
+        out = Path(value)
+        for given in (args.source, args.target):
+            if out.exists() and Path(given).exists() and os.path.samefile(out, given):
+                raise InputError(f"{out}: {option} would overwrite an input file; choose another name")
+        if not out.parent.is_dir():
+            raise InputError(f"{out}: folder {out.parent} does not exist")
+    if args.plot and Path(args.plot).suffix.lower() != ".png":
+        raise InputError(f"{args.plot}: --plot writes a PNG picture; give a name ending in .png")
+    if args.output:
+        suffix = Path(args.output).suffix.lower()
+        allowed = MESH_SUFFIXES if is_mesh_file(args.source) or Path(args.source).suffix.lower() == ".ply" else (".ply",)
+        if suffix not in allowed:
+            raise InputError(f"{args.output}: --output writes {'a mesh or ' if len(allowed) > 1 else ''}a PLY cloud; "
+                             f"give a name ending in {' '.join(allowed)}")
 
 
 def _registration_options(args: argparse.Namespace) -> dict:
@@ -307,13 +324,13 @@ def _registration_options(args: argparse.Namespace) -> dict:
 
 
 def _cmd_register(args: argparse.Namespace) -> int:
-    from .io import read_points, write_ply
+    from .io import read_points, write_moved
     from .registration import register_many
 
     if args.pairs and (args.source or args.target):
         raise InputError("give either SOURCE TARGET or --pairs PAIRS.csv, not both")
-    if args.pairs and args.output:
-        raise InputError("--output writes one aligned cloud: use it with SOURCE TARGET, not --pairs")
+    if args.pairs and (args.output or args.plot):
+        raise InputError("--output and --plot are for one pair: use them with SOURCE TARGET, not --pairs")
     if args.pairs:
         return _register_pairs(args)
     if not (args.source and args.target):
@@ -329,9 +346,15 @@ def _cmd_register(args: argparse.Namespace) -> int:
     else:
         _print_text(res)
     if args.output:
-        write_ply(args.output, res.apply(source))
+        write_moved(args.source, source, res.transformation, args.output)
         if not args.json:
             print(f"aligned source written to {args.output}")
+    if args.plot:
+        from .plot import plot_registration
+
+        plot_registration(source, target, res, args.plot, title=f"{Path(args.source).name} -> {Path(args.target).name}")
+        if not args.json:
+            print(f"picture written to {args.plot}")
     return 0
 
 
@@ -460,13 +483,29 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_weights(args: argparse.Namespace) -> int:
+    from .models import DEFAULT_WEIGHTS, WEIGHTS_DIR, available_weights
+
+    for name in available_weights():
+        if name == "default":
+            print(f"default\tnow {DEFAULT_WEIGHTS}")
+        elif name.startswith("init:"):
+            print(f"{name}\tuntrained seeded encoder (exact for rotated copies only; a baseline)")
+        else:
+            card = WEIGHTS_DIR / f"{name}.md"
+            print(f"{name}\t{WEIGHTS_DIR / (name + '.pt')}" + (f"\tcard: {card}" if card.is_file() else ""))
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import format_demo, run_demo
 
     conditions = tuple(c.strip() for c in args.conditions.split(",")) if args.conditions else None
     model = load_model(args.weights)
     try:
-        result = run_demo(model, trials=args.trials, points=args.points, seed=args.seed, conditions=conditions)
+        print(f"equivreg demo: registering procedural shapes with {model.name} (a minute or two on 2 cores)...",
+              file=sys.stderr, flush=True)
+        result = run_demo(model, trials=args.trials, points=args.points, seed=args.seed, conditions=conditions, progress=True)
     except ValueError as exc:
         raise InputError(str(exc)) from None
     print(format_demo(result))
@@ -492,7 +531,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     warnings.showwarning = _showwarning
     warnings.simplefilter("once", UntrainedModelWarning)
     try:
-        commands = {"register": _cmd_register, "prepare": _cmd_prepare, "train": _cmd_train, "benchmark": _cmd_benchmark, "demo": _cmd_demo}
+        commands = {"register": _cmd_register, "prepare": _cmd_prepare, "train": _cmd_train, "benchmark": _cmd_benchmark,
+                    "demo": _cmd_demo, "weights": _cmd_weights}
         return commands[args.command](args)
     except EquivregError as exc:
         print(f"equivreg: error: {exc}", file=sys.stderr)

@@ -23,8 +23,8 @@ def normalize_cloud(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Centre a cloud ``[N, 3]`` on its centroid and scale it to RMS radius 0.5: ``(normalised, centroid, scale)``.
 
     >>> p, c, s = normalize_cloud(np.array([[0.0, 0, 0], [2, 0, 0]]))
-    >>> p.tolist(), c.tolist(), s
-    ([[-0.5, 0.0, 0.0], [0.5, 0.0, 0.0]], [1.0, 0.0, 0.0], 2.0)
+    >>> bool(np.allclose(p, [[-0.5, 0, 0], [0.5, 0, 0]])), bool(np.allclose(c, [1, 0, 0])), bool(np.isclose(s, 2.0))
+    (True, True, True)
     """
     centroid = points.mean(axis=0)
     centred = points - centroid

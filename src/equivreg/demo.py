@@ -40,14 +40,14 @@ class DemoResult:
 
 def run_demo(
     model: EquivRegModel, *, trials: int = 4, points: int = 1024, seed: int = 0, angles: tuple[int, ...] = DEMO_ANGLES,
-    conditions: tuple[str, ...] | None = None,
+    conditions: tuple[str, ...] | None = None, progress: bool = False,
 ) -> DemoResult:
     """Register pairs of each asymmetric procedural shape under each condition, at every max angle.
 
     Rotations follow the paper's protocol (random axis, angle uniform up to the column's maximum),
     targets are also translated. ``conditions`` defaults to ``("copy",)`` for an untrained model
     and to all of :data:`DEMO_CONDITIONS` for a trained one. One batched
-    :func:`~equivreg.register_many` call registers every pair.
+    :func:`~equivreg.register_many` call registers every pair (``progress``: its bars on stderr, on a terminal).
     """
     conditions = conditions or (DEMO_CONDITIONS if model.trained else ("copy",))
     unknown = set(conditions) - set(DEMO_CONDITIONS)
@@ -68,7 +68,7 @@ def run_demo(
                         pair = CONDITIONS[cond](dense, rng, float(angle), points)
                         pairs.append((pair.source, pair.target))
                     truth.append((pair.rotation, pair.translation))
-    results = register_many(pairs, model=model, points=points, seed=seed)
+    results = register_many(pairs, model=model, points=points, seed=seed, progress=progress)
     shape_ = (len(conditions), len(shapes), len(angles), trials)
     R_est = torch.from_numpy(np.stack([r.rotation for r in results]))
     R_gt = torch.from_numpy(np.stack([R for R, _ in truth]))

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["EquivregError", "InputError", "DegenerateInputError", "CheckpointError"]
+__all__ = ["EquivregError", "InputError", "DegenerateInputError", "CheckpointError", "InvalidPointsWarning", "UntrainedModelWarning"]
 
 
 class EquivregError(Exception):
@@ -19,3 +19,11 @@ class DegenerateInputError(InputError):
 
 class CheckpointError(EquivregError):
     """A weights file that is missing, corrupt or made for an incompatible model."""
+
+
+class InvalidPointsWarning(UserWarning):
+    """Points with NaN or Inf coordinates were dropped while reading a file (organised depth-camera clouds hold them)."""
+
+
+class UntrainedModelWarning(UserWarning):
+    """The model in use has not been trained: it is exact for rotated copies only."""

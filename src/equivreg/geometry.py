@@ -102,8 +102,8 @@ def rotation_error_deg(R_est: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
     both 0° and 180° (unlike ``acos((tr − 1)/2)``).
 
     >>> a = axis_angle_to_matrix(torch.tensor([0.0, 0.0, 1e-7], dtype=torch.float64))
-    >>> float(rotation_error_deg(a, torch.eye(3, dtype=torch.float64)))  # doctest: +ELLIPSIS
-    5.729577...e-06
+    >>> abs(float(rotation_error_deg(a, torch.eye(3, dtype=torch.float64))) / math.degrees(1e-7) - 1) < 1e-9
+    True
     """
     R_rel = R_est.transpose(-1, -2) @ R_gt
     q = roma.rotmat_to_unitquat(R_rel)  # [..., 4] xyzw
@@ -116,8 +116,8 @@ def chordal_distance(R_est: torch.Tensor, R_gt: torch.Tensor, *, squared: bool =
     Equals ``2√2·sin(θ/2)``, ``θ`` the rotation error.
 
     >>> R = axis_angle_to_matrix(torch.tensor([0.0, 0.0, math.pi], dtype=torch.float64))
-    >>> float(chordal_distance(R, torch.eye(3, dtype=torch.float64)))
-    8.0
+    >>> abs(float(chordal_distance(R, torch.eye(3, dtype=torch.float64))) - 8.0) < 1e-12
+    True
     """
     eye = torch.eye(3, dtype=R_est.dtype, device=R_est.device)
     d2 = ((R_gt.transpose(-1, -2) @ R_est - eye) ** 2).sum(dim=(-1, -2))
@@ -175,8 +175,8 @@ def kabsch(
     >>> P = torch.randn(10, 3, generator=g, dtype=torch.float64)
     >>> R = uniform_rotation(1, generator=g)[0]
     >>> est = kabsch(P, P @ R.T + 1.0)
-    >>> bool(rotation_error_deg(est.rotation, R) < 1e-9), est.translation.tolist()  # doctest: +ELLIPSIS
-    (True, [1.0..., 1.0..., 1.0...])
+    >>> bool(rotation_error_deg(est.rotation, R) < 1e-9), bool(torch.allclose(est.translation, torch.ones(3, dtype=P.dtype)))
+    (True, True)
     """
     if source.shape != target.shape or source.shape[-1] != 3 or source.dim() < 2:
         raise ValueError(f"kabsch expects matching [..., M, 3] inputs, got {tuple(source.shape)} and {tuple(target.shape)}")

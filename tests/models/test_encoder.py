@@ -36,10 +36,10 @@ CONFIGS = {
 
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))
-@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-9), (torch.float32, 1e-4)])
-def test_encoder_equivariance(name, dtype, tol):
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_encoder_equivariance(name, dtype):
     enc = VNResnetPointnet(CONFIGS[name]).eval()
-    assert_equivariant(enc, cloud(), in_vector_dim=-1, out_vector_dim=-1, tolerance=tol, dtype=dtype)
+    assert_equivariant(enc, cloud(), in_vector_dim=-1, out_vector_dim=-1, dtype=dtype)
 
 
 @pytest.mark.parametrize("name", ["knn-mean", "knn-max"])

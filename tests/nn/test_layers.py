@@ -39,17 +39,17 @@ LAYERS = {
 
 
 @pytest.mark.parametrize("name", sorted(LAYERS))
-@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-9), (torch.float32, 1e-4)])
-def test_layer_equivariance(name, dtype, tol):
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_layer_equivariance(name, dtype):
     torch.manual_seed(1)
-    assert_equivariant(LAYERS[name](), vn_input(), tolerance=tol, dtype=dtype)
+    assert_equivariant(LAYERS[name](), vn_input(), dtype=dtype)
 
 
 @pytest.mark.parametrize("pool", [VNMeanPool(), VNMaxPool(6)], ids=["mean", "max"])
-@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-9), (torch.float32, 1e-4)])
-def test_pooling_equivariance_and_permutation_invariance(pool, dtype, tol):
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_pooling_equivariance_and_permutation_invariance(pool, dtype):
     x = vn_input()
-    assert_equivariant(pool, x, tolerance=tol, dtype=dtype)
+    assert_equivariant(pool, x, dtype=dtype)
     perm = torch.randperm(x.shape[-1])
     p = pool.to(F64)
     assert torch.allclose(p(x[..., perm]), p(x), atol=1e-12)
@@ -67,8 +67,8 @@ def test_max_pool_picks_an_input_vector():
 def test_invariant_layer(orthonormal):
     layer = VNInvariant(8, orthonormal=orthonormal)
     x = vn_input(c=8)
-    assert_equivariant(layer, x, out_vector_dim=None, tolerance=1e-9)  # the invariant output
-    assert_equivariant(lambda v: layer.to(F64)(v)[1], x, tolerance=1e-9)  # the frame rotates with the input
+    assert_equivariant(layer, x, out_vector_dim=None)  # the invariant output
+    assert_equivariant(lambda v: layer.to(F64)(v)[1], x)  # the frame rotates with the input
     if orthonormal:
         frame = layer.to(F64)(x)[1].movedim(-1, 1)  # [B, N, 3, 3]
         eye = torch.eye(3, dtype=F64).expand_as(frame)
@@ -172,7 +172,7 @@ def test_edge_init_equals_the_unpooled_edge_convolution():
 
 
 @pytest.mark.parametrize("radius", [None, 0.8])
-@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-9), (torch.float32, 1e-4)])
-def test_edge_init_equivariance(radius, dtype, tol):
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_edge_init_equivariance(radius, dtype):
     layer = EdgeInit(8, k=6, radius=radius)
-    assert_equivariant(layer, points(), in_vector_dim=-1, out_vector_dim=2, tolerance=tol, dtype=dtype)
+    assert_equivariant(layer, points(), in_vector_dim=-1, out_vector_dim=2, dtype=dtype)

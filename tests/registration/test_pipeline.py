@@ -63,7 +63,7 @@ def test_result_object():
     Q, R, t = rotated_copy(P, 120, seed=3)
     res = register(P, Q, model=TINY)
     assert isinstance(res, RegistrationResult)
-    assert res.transform.shape == (4, 4) and np.allclose(res.transform[3], [0, 0, 0, 1])
+    assert res.transformation.shape == (4, 4) and np.allclose(res.transformation[3], [0, 0, 0, 1])
     assert np.allclose(res.apply(P), P @ R.T + t, atol=1e-6)
     assert np.allclose(res.quaternion, matrix_to_quaternion(torch.from_numpy(R)).numpy(), atol=1e-6)
     assert res.angle_deg == pytest.approx(err_deg(R, np.eye(3)), abs=1e-5)
@@ -72,7 +72,6 @@ def test_result_object():
     assert d["source"] == "source" and d["target"] == "target" and np.allclose(d["transformation"], res.transformation)
     assert 0.0 < res.feature_conditioning <= 1.0 and res.residual < 1e-8 and res.seconds > 0
     assert res.fitness == 1.0 and res.inlier_rmse < 1e-6 and res.inlier_threshold > 0  # a rotated copy overlaps whole
-    assert res.transformation is not res.transform and np.array_equal(res.transformation, res.transform)
 
 
 def test_accepts_numpy_torch_open3d_and_paths(tmp_path):

@@ -54,8 +54,8 @@ def tiny_config(tmp_path: Path, *, steps=(8, 8), checkpoint_every=4, extra="") -
 
 
 @pytest.mark.parametrize("kind", ["cbn", "simple"])
-@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-9), (torch.float32, 1e-4)])
-def test_decoder_is_rotation_invariant(kind, dtype, tol):
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_decoder_is_rotation_invariant(kind, dtype):
     model = EquivRegModel(EncoderConfig(hidden=16, c_dim=8, k=8), DecoderConfig(hidden=32, kind=kind)).eval()
     cloud, queries = torch.randn(2, 80, 3, dtype=F64), torch.randn(2, 40, 3, dtype=F64)
     model = model.to(dtype)
@@ -63,7 +63,7 @@ def test_decoder_is_rotation_invariant(kind, dtype, tol):
     def logits(x):
         return model.occupancy_logits(x[:, 80:], model.encode(x[:, :80]))
 
-    assert_equivariant(logits, torch.cat([cloud, queries], dim=1), in_vector_dim=-1, out_vector_dim=None, tolerance=tol, dtype=dtype)
+    assert_equivariant(logits, torch.cat([cloud, queries], dim=1), in_vector_dim=-1, out_vector_dim=None, dtype=dtype)
 
 
 def test_registration_loss_gradients_stay_finite_for_close_singular_values():

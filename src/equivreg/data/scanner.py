@@ -47,8 +47,8 @@ def look_at(
     ``up`` is the world direction that appears upwards in the image (default +z, or +y when looking along z).
 
     >>> T = look_at([0.0, -3.0, 0.0])  # on the -y axis, looking at the origin, z up
-    >>> (T[:3, :3].round(6) + 0.0).tolist()  # columns: right = +x, down = -z, forward = +y
-    [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
+    >>> bool(np.allclose(T[:3, :3], [[1, 0, 0], [0, 0, 1], [0, -1, 0]]))  # columns: right = +x, down = -z, forward = +y
+    True
     """
     eye, target = _vec3(eye, "eye"), _vec3(target, "target")
     forward = target - eye
@@ -116,8 +116,8 @@ def view_pair(
     axis perpendicular to it: scans from the two give partial overlap that shrinks as the angle grows.
 
     >>> a, b = view_pair(2.0, 90.0, 0)
-    >>> round(float(np.degrees(np.arccos(a @ b / 4.0))), 6)
-    90.0
+    >>> bool(np.isclose(np.degrees(np.arccos(a @ b / 4.0)), 90.0))
+    True
     """
     if not (np.isfinite(radius) and radius > 0):
         raise InputError(f"view_pair: radius must be positive, got {radius}")

@@ -120,7 +120,7 @@ def _equivreg(pairs: Sequence[Pair], opts: dict) -> list[np.ndarray]:
 
     results = register_many(list(pairs), model=opts.get("model"), points=opts.get("points", 1024), seed=opts.get("seed", 0),
                             align=opts.get("align", "verify"), refine=opts.get("refine", "fast"))
-    return [r.transform for r in results]
+    return [r.transformation for r in results]
 
 
 def _equivreg_icp(pairs: Sequence[Pair], opts: dict) -> list[np.ndarray]:

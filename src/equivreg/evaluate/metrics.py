@@ -18,8 +18,8 @@ def rotation_errors(R_est: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
     """``acos((tr(R_estᵀ R_gt) − 1) / 2)`` in degrees per pair ``[P]`` (computed stably).
 
     >>> Rz = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
-    >>> rotation_errors(np.stack([np.eye(3), Rz]), np.stack([np.eye(3), np.eye(3)])).round(6).tolist()
-    [0.0, 90.0]
+    >>> bool(np.allclose(rotation_errors(np.stack([np.eye(3), Rz]), np.stack([np.eye(3), np.eye(3)])), [0.0, 90.0]))
+    True
     """
     return rotation_error_deg(torch.tensor(np.asarray(R_est, dtype=np.float64)), torch.tensor(np.asarray(R_gt, dtype=np.float64))).numpy()
 
@@ -37,8 +37,8 @@ def modified_chamfer(aligned_source: np.ndarray, target: np.ndarray, clean_targe
     equivalent poses.
 
     >>> p = np.random.default_rng(0).normal(size=(100, 3))
-    >>> modified_chamfer(p, p, p, p)
-    0.0
+    >>> modified_chamfer(p, p, p, p) == 0.0
+    True
     """
     a = cKDTree(clean_target).query(aligned_source)[0]
     b = cKDTree(clean_source_aligned).query(target)[0]
@@ -48,8 +48,8 @@ def modified_chamfer(aligned_source: np.ndarray, target: np.ndarray, clean_targe
 def summarize(rot_err: Sequence[float], trans_err: Sequence[float], chamfer: Sequence[float]) -> dict[str, float]:
     """The per-(method, max angle) record of a benchmark table.
 
-    >>> summarize([0.5, 3.0, 20.0], [0.0, 0.1, 0.2], [0.0, 0.0, 0.3])["recall_5deg"]
-    0.6666666666666666
+    >>> abs(summarize([0.5, 3.0, 20.0], [0.0, 0.1, 0.2], [0.0, 0.0, 0.3])["recall_5deg"] - 2 / 3) < 1e-12
+    True
     """
     r = np.asarray(rot_err, dtype=np.float64)
     return {

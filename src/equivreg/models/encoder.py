@@ -61,7 +61,7 @@ class EncoderConfig:
 
 #: Named architectures. ``paper`` is the released code (hidden_dim=1026, c_dim=513 scalars, i.e.
 #: H=342, C=171 vectors); ``paper-c342`` is the C=342 the paper's text states. ``small`` and ``tiny``
-#: are sized for 2-core CPUs from ``benchmarks/bench_encoder.py`` (see README). All use mean pooling
+#: are sized for 2-core CPUs from ``benchmarks/bench_encoder.py`` (see docs/model.md). All use mean pooling
 #: as the paper: VN max pooling conditions untrained features better (singular-value ratio of Q
 #: ≈ 1 : 0.35 vs 1 : 0.18 here) but its argmax flips under float32 rounding (measured: 2° errors on
 #: 2 of 63 rotated copies), so it stays an option (``pooling="max"``) for training to evaluate.

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from .._files import atomic_write
-from ..errors import CheckpointError
+from ..errors import CheckpointError, UntrainedModelWarning
 from ..geometry import Alignment, kabsch
 from .decoder import DecoderConfig, OccupancyDecoder
 from .encoder import ENCODER_PRESETS, EncoderConfig, VNResnetPointnet
@@ -35,10 +35,6 @@ WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 #: else the shipped ``tiny`` ones, or, where none ship, the seeded initialisation of ``small``.
 DEFAULT_WEIGHTS = next((n for n in ("small", "tiny") if (WEIGHTS_DIR / f"{n}.pt").is_file()), "init:small")
 INIT_SEED = 0
-
-
-class UntrainedModelWarning(UserWarning):
-    """The model in use has not been trained: it is exact for rotated copies only."""
 
 
 class EquivRegModel(nn.Module):

@@ -14,7 +14,7 @@ from ._layers import (
     VNMeanPool,
     VNResnetBlock,
 )
-from ._testing import assert_equivariant, equivariance_error, rotate_vectors
+from ._testing import EQUIVARIANCE_TOLERANCE, assert_equivariant, equivariance_error, rotate_vectors
 
 __all__ = [
     "VNLinear",
@@ -28,6 +28,7 @@ __all__ = [
     "EdgeInit",
     "knn_indices",
     "ball_indices",
+    "EQUIVARIANCE_TOLERANCE",
     "assert_equivariant",
     "equivariance_error",
     "rotate_vectors",

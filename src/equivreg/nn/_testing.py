@@ -10,7 +10,12 @@ from torch import nn
 
 from ..geometry import uniform_rotation
 
-__all__ = ["rotate_vectors", "equivariance_error", "assert_equivariant"]
+__all__ = ["EQUIVARIANCE_TOLERANCE", "rotate_vectors", "equivariance_error", "assert_equivariant"]
+
+#: Relative equivariance error allowed per dtype (one table, as e3nn keeps): float64 leaves ~1e-14
+#: of rounding through a whole encoder; float32 ~1e-6, with margin for mean-pooled features that
+#: cancel to ~1e-4 of the per-point values (equivreg.registration's ``Precision.AUTO`` notes).
+EQUIVARIANCE_TOLERANCE = {torch.float64: 1e-9, torch.float32: 1e-4}
 
 
 def rotate_vectors(x: torch.Tensor, R: torch.Tensor, vector_dim: int) -> torch.Tensor:
@@ -63,12 +68,13 @@ def assert_equivariant(
     *,
     in_vector_dim: int = 2,
     out_vector_dim: int | None = 2,
-    tolerance: float = 1e-9,
+    tolerance: float | None = None,
     dtype: torch.dtype = torch.float64,
     n_rotations: int = 3,
     seed: int = 0,
 ) -> float:
-    """Raise ``AssertionError`` unless ``fn`` is SO(3)-equivariant to ``tolerance`` (relative, float64).
+    """Raise ``AssertionError`` unless ``fn`` is SO(3)-equivariant to ``tolerance`` (relative; default:
+    :data:`EQUIVARIANCE_TOLERANCE` of ``dtype``).
 
     Returns the measured error.
 
@@ -80,6 +86,7 @@ def assert_equivariant(
     err = equivariance_error(
         fn, x, in_vector_dim=in_vector_dim, out_vector_dim=out_vector_dim, n_rotations=n_rotations, seed=seed, dtype=dtype
     )
+    tolerance = EQUIVARIANCE_TOLERANCE[dtype] if tolerance is None else tolerance
     kind = "invariance" if out_vector_dim is None else "equivariance"
     if not err <= tolerance:
         raise AssertionError(f"{kind} error {err:.3e} exceeds {tolerance:.1e} ({dtype})")

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from ..cloud import principal_frames
 from ..errors import InputError
@@ -72,8 +73,9 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
         return found, verified
 
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
-    with ThreadPoolExecutor(max_workers=max(1, min(torch.get_num_threads(), len(pair_inputs)))) as pool:
-        chosen = list(pool.map(choose, range(len(pair_inputs))))
+    bar = tqdm(total=len(pair_inputs), desc="verifying", unit="pair", disable=None if progress else True)
+    with ThreadPoolExecutor(max_workers=max(1, min(torch.get_num_threads(), len(pair_inputs)))) as pool, bar:
+        chosen = [bar.update() or item for item in pool.map(choose, range(len(pair_inputs)))]
     results = [_result(i, *chosen[i], sampled, inputs, alignment, q_src, q_tgt, labels, model.name, options)
                for i in range(len(pair_inputs))]
     seconds = (time.perf_counter() - start) / len(pair_inputs)  # everything, refinement included

@@ -90,8 +90,6 @@ class RegistrationResult:
         T[:3, :3], T[:3, 3] = self.rotation, self.translation
         return T
 
-    transform = transformation
-
     @property
     def ambiguous(self) -> bool:
         """Another pose at least ``DISTINCT_DEG`` away fits nearly as well (runner-up fit ratio ≥

@@ -62,8 +62,8 @@ def conditioning_loss(q: torch.Tensor, target: float = 0.25) -> torch.Tensor:
     differentiable without the ``1 / (λi − λj)`` terms of eigenvectors.
 
     >>> q = torch.eye(3, dtype=torch.float64).repeat(1, 2, 1)  # [1, 6, 3], perfectly conditioned
-    >>> float(conditioning_loss(q))
-    0.0
+    >>> float(conditioning_loss(q)) == 0.0
+    True
     >>> bool(conditioning_loss(torch.tensor([[[1.0, 0, 0], [0, 0.5, 0], [0, 0, 0.01]]])) > 0)
     True
     """
