@@ -93,7 +93,8 @@ def test_search_rotations_cover_every_rotation():
     S = search_rotations(A, np.eye(3))
     assert S.shape == (128, 3, 3) and np.allclose(S @ S.transpose(0, 2, 1), np.eye(3), atol=1e-12) and np.allclose(np.linalg.det(S), 1.0)
     probes = random_rotation(500, 180.0, generator=torch.Generator().manual_seed(1)).double().numpy()
-    nearest = [min(_err(C, Q) for C in S) for Q in probes]
+    cos = (np.einsum("pij,kij->pk", probes, S) - 1.0) / 2.0  # [P, K] cos of the angle between each pair
+    nearest = np.degrees(np.arccos(np.clip(cos.max(axis=1), -1.0, 1.0)))
     assert max(nearest) < 47.0 and np.median(nearest) < 30.0
 
 

@@ -59,3 +59,13 @@ def test_unreadable_config_files_give_one_line_naming_the_file(tmp_path, name, d
     with pytest.raises(InputError) as info:
         load_config(path)
     assert str(info.value).startswith(f"{path}: ") and "\n" not in str(info.value)
+
+
+def test_yaml_reads_exponents_without_a_dot_as_numbers(tmp_path):
+    """PyYAML (YAML 1.1) reads ``1e-4`` as text; configs mean the number, as TOML does."""
+    from equivreg.train.config import load_config
+
+    path = tmp_path / "c.yaml"
+    path.write_text("preset: tiny\nstage2:\n  lr: 1e-4\n  steps: 5\n  noise: 2E-2\n")
+    cfg = load_config(path)
+    assert cfg.stage2.lr == 1e-4 and cfg.stage2.noise == 0.02 and cfg.stage2.steps == 5 and isinstance(cfg.stage2.steps, int)

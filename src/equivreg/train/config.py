@@ -309,6 +309,20 @@ def _build(cls: type, raw: dict[Any, Any], path: Path, section: str = "") -> Any
         raise InputError(f"{path}: {section + '.' if section else ''}{exc}") from None
 
 
+def _yaml_load(text: str) -> Any:  # noqa: ANN401
+    """``yaml.safe_load``, reading ``1e-4`` as a number as TOML and YAML 1.2 do (PyYAML's YAML 1.1 wants ``1.0e-4``)."""
+    import re
+
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$"),
+                                 list("-+0123456789."))
+    return yaml.load(text, Loader=Loader)  # noqa: S506 (a SafeLoader)
+
+
 def _read(path: Path) -> dict[Any, Any]:
     """The settings table of a TOML or YAML file (``.yaml``/``.yml``); :class:`InputError` if unreadable."""
     try:
@@ -319,9 +333,7 @@ def _read(path: Path) -> dict[Any, Any]:
         raise InputError(f"{path}: cannot read ({exc.strerror})") from None
     try:
         if path.suffix.lower() in (".yaml", ".yml"):
-            import yaml
-
-            raw = yaml.safe_load(text) or {}
+            raw = _yaml_load(text) or {}
         else:
             raw = tomllib.loads(text)
     except Exception as exc:  # tomllib.TOMLDecodeError, yaml.YAMLError
