@@ -180,8 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser(
         "benchmark",
         help="run the paper's experiments with the baselines on identical pairs; tables, JSON, plots",
-        description="Run a suite: modelnet-copies, modelnet-noise, modelnet-density, modelnet-resample (ModelNet40 "
-        "subset; --dataset modelnet10 for the ModelNet10 test split), 7scenes-resample, 7scenes-partial, 3dmatch, "
+        description="Run a suite: modelnet-copies, modelnet-noise, modelnet-density, modelnet-resample, modelnet-partial "
+        "(both clouds independent samples cropped by their own plane to 70 %%, clipped noise: the RPM-Net / GeoTransformer "
+        "partial protocol) (ModelNet40 subset; --dataset modelnet10 for the ModelNet10 test split; --asymmetric drops "
+        "the symmetric classes), 7scenes-resample, 7scenes-partial, 3dmatch (with registration recall), "
         "ablation-neighbours (kNN vs ball), speed, or all (every suite; writes docs/results.md with the plots). "
         "Pairs follow the paper's protocol: random axis, angle uniform up to each column's maximum, plus a random "
         "translation. Data: $EQUIVREG_DATA or ../shared/data.",
@@ -198,6 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--limit", type=_int_at_least(1), help="shapes / frames / fragment pairs per suite (evenly spread; default all)")
     bench.add_argument("--weights", default="default", metavar="NAME|PATH", help=WEIGHTS_HELP)
     bench.add_argument("--dataset", default="modelnet40", choices=("modelnet40", "modelnet10"), help="for the modelnet suites")
+    bench.add_argument("--asymmetric", action="store_true", help="modelnet suites: drop GeoTransformer's symmetric classes "
+                       "(bottle, bowl, cone, cup, flower_pot, lamp, tent, vase)")
     bench.add_argument("--json", metavar="OUT", help="write the results as JSON")
     bench.add_argument("--plot", metavar="OUT.png", help="plot error against max angle per method")
     bench.add_argument("--out", default="docs", help="for 'all': where results.md, plots/ and json/ go (default docs)")
@@ -447,7 +451,9 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     def one(suite: str) -> dict:
         if suite == "speed":
             return run_speed(methods=methods, pairs=args.limit or 32, weights=weights, seed=args.seed)
-        return run_suite(suite, methods=methods, angles=angles, limit=args.limit, weights=weights, dataset=args.dataset, seed=args.seed)
+        asymmetric = args.asymmetric and suite.startswith(("modelnet-", "ablation"))
+        return run_suite(suite, methods=methods, angles=angles, limit=args.limit, weights=weights, dataset=args.dataset,
+                         seed=args.seed, asymmetric=asymmetric)
 
     if args.suite == "all":
         out = Path(args.out)
@@ -464,8 +470,9 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
             print(format_speed(res) if suite == "speed" else format_suite(res), end="\n\n", flush=True)
         options = (("limit", args.limit), ("methods", args.methods), ("weights", args.weights if weights else None),
                    ("angles", None if args.angles == "0,30,60,90,120,150,180" else args.angles),
-                   ("dataset", None if args.dataset == "modelnet40" else args.dataset), ("seed", args.seed or None))
-        command = "equivreg benchmark all" + "".join(f" --{k} {v}" for k, v in options if v)
+                   ("dataset", None if args.dataset == "modelnet40" else args.dataset), ("seed", args.seed or None),
+                   ("asymmetric", "" if args.asymmetric else None))
+        command = "equivreg benchmark all" + "".join(f" --{k} {v}".rstrip() for k, v in options if v is not None and v is not False)
         atomic_write_text(out / "results.md", results_page(results, weights=load_model(weights).name, command=command, plots=plots))
         print(f"results page written to {out / 'results.md'}")
         return 0

@@ -18,9 +18,9 @@ def test_metrics_against_hand_computed_cases():
     errs = rotation_errors(np.stack([rot_z(10), rot_z(179.9), np.eye(3)]), np.stack([np.eye(3), np.eye(3), np.eye(3)]))
     assert np.allclose(errs, [10.0, 179.9, 0.0], atol=1e-9)
     assert np.allclose(translation_errors(np.array([[3.0, 4, 0]]), np.zeros((1, 3))), [5.0])
-    s = summarize([0.5, 2.0, 7.0, 30.0], [0.0, 1.0, 0.0, 1.0], [0.1, 0.1, 0.1, 0.5])
+    s = summarize([0.5, 2.0, 7.0, 30.0], [0.0, 1.0, 0.0, 1.0], [0.1, 0.1, 0.1, 0.5], [True, True, False, False])
     assert s == {"mean_deg": 9.875, "median_deg": 4.5, "recall_1deg": 0.25, "recall_5deg": 0.5, "recall_10deg": 0.75,
-                 "translation_err": 0.5, "chamfer": 0.2, "n": 4}
+                 "translation_err": 0.5, "chamfer": 0.2, "recall_chamfer": 0.5, "n": 4}
     # Chamfer: a symmetric shape turned onto itself scores 0 though its rotation error is 90°
     square = np.array([[1.0, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]])
     turned = square @ rot_z(90).T
@@ -60,8 +60,9 @@ def test_every_suite_runs_on_a_tiny_subset(suite, shared_data):
     assert res["suite"] == suite and res["dataset"] and res["results"]
     for r in res["results"]:
         assert set(r) >= {"method", "max_angle", "mean_deg", "median_deg", "recall_1deg", "recall_5deg", "recall_10deg",
-                          "translation_err", "chamfer", "seconds_per_pair", "n"}
-    assert "mean rotation error" in format_suite(res)
+                          "translation_err", "chamfer", "recall_chamfer", "seconds_per_pair", "n"}
+        assert ("registration_recall" in r and "recall_re15_te30" in r and len(r["rmse"]) == r["n"]) == (suite == "3dmatch")
+    assert "mean rotation error" in format_suite(res) and "recall Chamfer" in format_suite(res)
 
 
 def test_modelnet10_suite_runs_and_skips_empty_grids(shared_data, monkeypatch):

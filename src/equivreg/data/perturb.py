@@ -5,9 +5,10 @@ factories (:func:`noise`, :func:`subsample`, :func:`plane_crop`, :func:`outliers
 parameters. :func:`make_pair` builds a registration pair from a dense surface sample by the paper's
 protocol (target = rotated source, angle uniform up to a maximum, random axis), and
 :data:`CONDITIONS` names the conditions: the paper's tables (rotated copy, noise σ = 0.01,
-densities 1024 vs 512, independent resampling) and two extra ones (plane-cropped partial overlap,
-outliers). The paper's own partial overlap is :func:`adjacent_frames_pair` (7-Scenes, supplement);
-:func:`virtual_view_pair` makes the same kind of pair from a mesh.
+densities 1024 vs 512, independent resampling) and two extra ones (RPM-Net's partial overlap,
+:func:`partial_pair`; outliers). The paper's own partial overlap is :func:`adjacent_frames_pair`
+(7-Scenes, supplement); :func:`virtual_view_pair` makes the same kind of pair from a mesh, and
+:func:`fragment_pair` from a ground-truth pair of 3DMatch fragments.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 import torch
 
 from ..errors import InputError
-from ..geometry import random_rotation, uniform_rotation
+from ..geometry import kabsch, random_rotation, uniform_rotation
 from ..cloud import random_sample
 
 __all__ = [
@@ -27,12 +28,15 @@ __all__ = [
     "RegistrationPair",
     "compose",
     "noise",
+    "clipped_noise",
     "subsample",
     "plane_crop",
     "outliers",
     "rotation_by_protocol",
     "make_pair",
+    "partial_pair",
     "aligned_pair",
+    "fragment_pair",
     "virtual_view_pair",
     "adjacent_frames_pair",
     "CONDITIONS",
@@ -69,6 +73,13 @@ def noise(sigma: float) -> Perturbation:
     if sigma < 0:
         raise InputError(f"noise sigma must be >= 0, got {sigma}")
     return lambda p, rng: p + sigma * rng.normal(size=p.shape)
+
+
+def clipped_noise(sigma: float, clip: float) -> Perturbation:
+    """Gaussian noise of standard deviation ``sigma`` on every coordinate, clipped to ``±clip`` (RPM-Net's jitter)."""
+    if sigma < 0 or clip < 0:
+        raise InputError(f"noise sigma and clip must be >= 0, got {sigma}, {clip}")
+    return lambda p, rng: p + np.clip(sigma * rng.normal(size=p.shape), -clip, clip)
 
 
 def subsample(n: int) -> Perturbation:
@@ -150,6 +161,29 @@ def make_pair(
     return RegistrationPair(src, tgt @ R.T + t, R, t, condition)
 
 
+#: RPM-Net's partial-overlap protocol (Yew & Lee 2020, ``--noise_type crop``: ``RandomCrop`` then
+#: ``RandomJitter``; GeoTransformer's ModelNet benchmark reuses it): each cloud keeps 70 % of its
+#: points, on one side of its own random plane, then gets Gaussian noise σ = 0.01 clipped at ±0.05.
+PARTIAL_KEEP, PARTIAL_SIGMA, PARTIAL_CLIP = 0.7, 0.01, 0.05
+
+
+def partial_pair(
+    surface: np.ndarray, rng: np.random.Generator, max_angle_deg: float = 180.0, n: int = 1024, *,
+    keep: float = PARTIAL_KEEP, sigma: float = PARTIAL_SIGMA, clip: float = PARTIAL_CLIP,
+) -> RegistrationPair:
+    """RPM-Net's partial pair with independent samples: source and target are disjoint ``n``-point
+    samples of ``surface`` ``[S, 3]``, each cropped by its own random plane to ``keep`` of its points
+    and jittered (:func:`clipped_noise`); the target is then rotated by the protocol.
+
+    >>> s = np.random.default_rng(0).normal(size=(3000, 3))
+    >>> pair = partial_pair(s, np.random.default_rng(1), 90.0)
+    >>> pair.source.shape, pair.target.shape
+    ((717, 3), (717, 3))
+    """
+    side = compose(plane_crop(keep), clipped_noise(sigma, clip))
+    return make_pair(surface, rng, max_angle_deg=max_angle_deg, n_source=n, source_perturb=side, target_perturb=side, condition="partial")
+
+
 def aligned_pair(
     source: np.ndarray, target: np.ndarray, rng: np.random.Generator, *, max_angle_deg: float = 180.0, n: int | None = 1024,
     condition: str = "custom",
@@ -189,6 +223,27 @@ def virtual_view_pair(
     return RegistrationPair(pair.source, pair.target, pair.rotation, pair.translation, pair.condition, {"view_angle_deg": angle_deg})
 
 
+def fragment_pair(
+    scene, gt, rng: np.random.Generator, *, max_angle_deg: float = 180.0, n: int = 1024, condition: str = "3dmatch",
+) -> RegistrationPair:
+    """Fragments ``gt.j`` (source) and ``gt.i`` of a :class:`~equivreg.data.scans.ThreeDMatchScene`'s
+    ground-truth pair ``gt`` (a :class:`~equivreg.data.scans.FragmentPair`), aligned by it, then
+    :func:`aligned_pair` (the same draws of ``rng``: the same pair as sampling there).
+
+    ``meta``: ``fragments`` ``(i, j)``, ``information`` (``gt.info``'s ``[6, 6]`` matrix or ``None``) and
+    ``source_from_fragment``, the ``[4, 4]`` map from fragment ``j``'s own coordinates into the pair's
+    source frame, which turns an estimate back into the fragments' frames.
+    """
+    src = random_sample(gt.apply(scene.fragment(gt.j)), n, rng)
+    tgt = random_sample(scene.fragment(gt.i), n, rng)
+    pair = aligned_pair(src, tgt, rng, max_angle_deg=max_angle_deg, n=None, condition=condition)
+    fit = kabsch(torch.from_numpy(src), torch.from_numpy(pair.source))  # aligned_pair moved src rigidly, row by row
+    frame = np.eye(4)
+    frame[:3, :3], frame[:3, 3] = fit.rotation.numpy(), fit.translation.numpy()
+    meta = {"fragments": (gt.i, gt.j), "information": gt.information, "source_from_fragment": frame @ gt.transform}
+    return RegistrationPair(pair.source, pair.target, pair.rotation, pair.translation, condition, meta)
+
+
 def adjacent_frames_pair(
     sequence, i: int, j: int, rng: np.random.Generator, *, max_angle_deg: float = 180.0, n: int = 1024, stride: int = 1,
 ) -> RegistrationPair:
@@ -202,7 +257,7 @@ def adjacent_frames_pair(
 
 #: ``name -> f(surface, rng, max_angle_deg, n) -> RegistrationPair``: the paper's Tables 1-3
 #: (``copy``, ``noise``, ``density``) and 7-Scenes resampling (``resample``), plus ``partial``
-#: (both clouds plane-cropped to 70 %) and ``outliers`` (10 % uniform outliers in the target).
+#: (RPM-Net's: :func:`partial_pair`) and ``outliers`` (10 % uniform outliers in the target).
 CONDITIONS: dict[str, Callable[..., RegistrationPair]] = {
     "copy": lambda s, rng, a, n=1024: make_pair(s, rng, max_angle_deg=a, n_source=n, same_points=True, condition="copy"),
     "noise": lambda s, rng, a, n=1024: make_pair(
@@ -210,9 +265,7 @@ CONDITIONS: dict[str, Callable[..., RegistrationPair]] = {
     ),
     "density": lambda s, rng, a, n=1024: make_pair(s, rng, max_angle_deg=a, n_source=n, n_target=n // 2, condition="density"),
     "resample": lambda s, rng, a, n=1024: make_pair(s, rng, max_angle_deg=a, n_source=n, condition="resample"),
-    "partial": lambda s, rng, a, n=1024: make_pair(
-        s, rng, max_angle_deg=a, n_source=n, source_perturb=plane_crop(0.7), target_perturb=plane_crop(0.7), condition="partial"
-    ),
+    "partial": partial_pair,
     "outliers": lambda s, rng, a, n=1024: make_pair(
         s, rng, max_angle_deg=a, n_source=n, same_points=True, target_perturb=outliers(0.1), condition="outliers"
     ),

@@ -7,14 +7,22 @@ equivreg's comes from its refinement, or is the centroids' offset unrefined). Su
 
 * ``modelnet-copies`` / ``-noise`` / ``-density`` / ``-resample``: ModelNet40 subset (156 shapes,
   ``modelnet40_normal_resampled``, 1024 points); ``dataset="modelnet10"``: the ModelNet10 test split
-  (908 voxel grids, surfaces by marching cubes);
+  (908 voxel grids, surfaces by marching cubes); ``asymmetric=True`` drops GeoTransformer's
+  symmetric classes (:data:`SYMMETRIC_CLASSES`);
+* ``modelnet-partial``: RPM-Net's partial protocol (:func:`~equivreg.data.perturb.partial_pair`): two
+  independent samples, each cropped by its own plane to 70 % and jittered;
 * ``7scenes-resample``: one 7-Scenes frame sampled twice (1024 random points each);
 * ``7scenes-partial``: adjacent frames aligned by their poses, then rotated apart (supplement);
   both on the test frames only (:data:`~equivreg.data.scans.SEVEN_SCENES_TEST_FROM` on), which
   stage-3 fine-tuning never sees;
-* ``3dmatch``: 3DMatch fragment pairs of ``gt.log``, aligned by the ground truth, then rotated apart;
+* ``3dmatch``: 3DMatch fragment pairs of ``gt.log``, aligned by the ground truth, then rotated apart
+  (:func:`~equivreg.data.perturb.fragment_pair`); scored also by 3DMatch's registration recall in the
+  fragments' frames (:func:`~equivreg.evaluate.metrics.summarize_registration`);
 * ``ablation-neighbours``: kNN vs ball neighbourhoods (k = 20, the supplement's radius 0.2 in the
   unit cube) with the same weights, on copies / noise / density at 180°.
+
+Every suite also reports ``recall_chamfer``, a recall by the symmetry-insensitive modified Chamfer
+distance (:func:`~equivreg.evaluate.metrics.chamfer_right`).
 """
 
 from __future__ import annotations
@@ -29,20 +37,26 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from ..data.perturb import CONDITIONS, RegistrationPair, adjacent_frames_pair, aligned_pair
+from ..data.perturb import CONDITIONS, RegistrationPair, adjacent_frames_pair, fragment_pair
 from ..errors import InputError
 from ..data.sampling import evenly_spaced
 from .methods import DEFAULT_METHODS, METHODS, run_method
-from .metrics import modified_chamfer, rotation_errors, summarize, translation_errors
+from .metrics import (
+    chamfer_right, modified_chamfer, rotation_errors, summarize, summarize_registration, transformation_rmse, translation_errors,
+)
 
-__all__ = ["Case", "SUITES", "ANGLES", "data_root", "make_cases", "run_suite", "run_speed"]
+__all__ = ["Case", "SUITES", "ANGLES", "SYMMETRIC_CLASSES", "data_root", "make_cases", "fragment_error", "run_suite", "run_speed"]
 
 ANGLES = (0, 30, 60, 90, 120, 150, 180)
 SUITES = (
-    "modelnet-copies", "modelnet-noise", "modelnet-density", "modelnet-resample",
+    "modelnet-copies", "modelnet-noise", "modelnet-density", "modelnet-resample", "modelnet-partial",
     "7scenes-resample", "7scenes-partial", "3dmatch", "ablation-neighbours",
 )
-_CONDITION = {"copies": "copy", "noise": "noise", "density": "density", "resample": "resample"}
+_CONDITION = {"copies": "copy", "noise": "noise", "density": "density", "resample": "resample", "partial": "partial"}
+#: The ModelNet40 classes that GeoTransformer's ``asymmetric`` ModelNet benchmark leaves out (its
+#: ``modelnet`` dataset, after RPM-Net's protocol): shapes with a rotational symmetry, whose true
+#: rotation is ambiguous.
+SYMMETRIC_CLASSES = ("bottle", "bowl", "cone", "cup", "flower_pot", "lamp", "tent", "vase")
 #: The supplement's ball radius 0.2 in the unit cube, in equivreg's frame (RMS radius 0.5; a
 #: ModelNet shape in the unit cube has an RMS radius of about 0.35).
 BALL_RADIUS = 0.2 * 0.5 / 0.35
@@ -97,17 +111,28 @@ def _shape_dataset(dataset: str):
     raise InputError(f"unknown dataset {dataset!r}: modelnet40 or modelnet10")
 
 
+def _asymmetric_shapes(shapes) -> tuple[list[int], str]:
+    """The indices of ``shapes`` outside :data:`SYMMETRIC_CLASSES`, and the label's note."""
+    keep = [i for i, c in enumerate(shapes.categories) if c not in SYMMETRIC_CLASSES]
+    return keep, f"symmetric classes dropped as GeoTransformer ({', '.join(SYMMETRIC_CLASSES)}): {len(keep)} shapes left"
+
+
 def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = None, dataset: str = "modelnet40",
-               seed: int = 0) -> tuple[list[Case], str]:
-    """The pairs of a suite (``limit`` shapes/frames/fragment pairs, evenly spread) and its data label."""
+               seed: int = 0, asymmetric: bool = False) -> tuple[list[Case], str]:
+    """The pairs of a suite (``limit`` shapes/frames/fragment pairs, evenly spread) and its data label;
+    ``asymmetric``: without the shapes of :data:`SYMMETRIC_CLASSES` (ModelNet suites only)."""
     rng = np.random.default_rng(seed)
     cases: list[Case] = []
     if suite.startswith("modelnet-") or suite == "ablation-neighbours":
         shapes, label = _shape_dataset(dataset)
         conditions = ["copy", "noise", "density"] if suite == "ablation-neighbours" else [_CONDITION[suite.split("-", 1)[1]]]
         angle_list = (180.0,) if suite == "ablation-neighbours" else angles
-        chosen = evenly_spaced(len(shapes), limit)
-        if len(chosen) < len(shapes):
+        pool = list(range(len(shapes)))
+        if asymmetric:
+            pool, note = _asymmetric_shapes(shapes)
+            label = f"{label}; {note}"
+        chosen = [pool[k] for k in evenly_spaced(len(pool), limit)]
+        if len(chosen) < len(pool):
             label = f"{label}; {len(chosen)} of them, evenly spread"
         skipped = []
         for i in chosen:
@@ -124,6 +149,8 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
             label = f"{label}; {len(skipped)} unusable shape(s) skipped"
             warnings.warn(f"{suite}: skipped {len(skipped)} unusable shape(s): {'; '.join(skipped[:3])}", stacklevel=2)
         return cases, label
+    if asymmetric:
+        raise InputError(f"{suite}: asymmetric applies to the ModelNet suites only")
     root = data_root()
     if suite.startswith("7scenes"):
         from ..data.scans import SEVEN_SCENES_TEST_FROM, SevenScenesSequence
@@ -154,28 +181,61 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
         label = f"3DMatch fragments of {len(scenes)} scenes ({len(chosen)} of {len(pairs)} ground-truth pairs)"
         for k in chosen:
             scene, fp = pairs[k]
-            src = fp.apply(scene.fragment(fp.j))  # fragment j in fragment i's frame
-            tgt = scene.fragment(fp.i)
             for angle in angles:
-                pair = aligned_pair(src, tgt, rng, max_angle_deg=float(angle), condition="3dmatch")
+                pair = fragment_pair(scene, fp, rng, max_angle_deg=float(angle), condition="3dmatch")
                 cases.append(Case(_shift(pair, rng), float(angle), scene.name, _dense(pair.source, rng), "3dmatch"))
         return cases, label
     raise InputError(f"unknown suite {suite!r}: choose from {', '.join(SUITES)} (or all, speed)")
 
 
+def _chamfer(case: Case, R: np.ndarray, t: np.ndarray, target: np.ndarray) -> float:
+    """The modified Chamfer distance of the pose ``(R, t)`` (source frame to target frame)."""
+    p = case.pair
+    clean_target = case.clean_source @ p.rotation.T + p.translation  # the clean surface, true pose
+    return modified_chamfer(p.source @ R.T + t, target, clean_target, case.clean_source @ R.T + t)
+
+
+def fragment_error(case: Case, T: np.ndarray) -> np.ndarray:
+    """The error ``T_gt⁻¹ · T_est`` ``[4, 4]`` (in fragment ``j``'s frame) of an estimate ``T`` (source to
+    target frame) of a 3DMatch case: ``M⁻¹ E⁻¹ T M``, with ``M`` its ``source_from_fragment`` and ``E`` the
+    case's true transform; ``T_est = T_gt · M⁻¹ E⁻¹ T M`` maps fragment ``j`` into ``i`` as ``T`` does."""
+    p = case.pair
+    E = np.eye(4)
+    E[:3, :3], E[:3, 3] = p.rotation, p.translation
+    M = p.meta["source_from_fragment"]
+    return np.linalg.inv(M) @ np.linalg.inv(E) @ T @ M
+
+
 def _evaluate(cases: list[Case], transforms: list[np.ndarray], rng: np.random.Generator) -> list[dict[str, float]]:
+    """Per pair: rotation and translation errors, the modified Chamfer distance and whether it is right
+    (:func:`chamfer_right`), and on 3DMatch cases the RMSE and translation error in the fragments' frames."""
     out = []
     for case, T in zip(cases, transforms):
         p = case.pair
         R, t = T[:3, :3], T[:3, 3]
-        clean_target = case.clean_source @ p.rotation.T + p.translation  # the clean surface, true pose
-        clean_moved = case.clean_source @ R.T + t  # the clean surface, estimated pose
-        out.append({
+        target = _dense(p.target, rng)
+        chamfer = _chamfer(case, R, t, target)
+        score = {
             "rot": float(rotation_errors(R[None], p.rotation[None])[0]),
             "trans": float(translation_errors(t, p.translation)),
-            "chamfer": modified_chamfer(p.source @ R.T + t, _dense(p.target, rng), clean_target, clean_moved),
-        })
+            "chamfer": chamfer,
+            # the clean source has the clean target's size: a rigid copy
+            "chamfer_ok": chamfer_right(chamfer, _chamfer(case, p.rotation, p.translation, target), case.clean_source),
+        }
+        if p.meta.get("information") is not None:
+            delta = fragment_error(case, T)
+            score |= {"rmse": transformation_rmse(delta, p.meta["information"]), "te": float(np.linalg.norm(delta[:3, 3]))}
+        out.append(score)
     return out
+
+
+def _record(cases: list[Case], scores: list[dict[str, float]], idx: list[int]) -> dict[str, Any]:
+    """The summary of the pairs ``idx``: :func:`summarize`, and :func:`summarize_registration` on 3DMatch."""
+    rec: dict[str, Any] = summarize(*([scores[k][key] for k in idx] for key in ("rot", "trans", "chamfer", "chamfer_ok")))
+    if all("rmse" in scores[k] for k in idx):
+        rec |= summarize_registration([scores[k]["rmse"] for k in idx], [scores[k]["rot"] for k in idx], [scores[k]["te"] for k in idx],
+                                      [cases[k].category for k in idx], [cases[k].pair.meta["fragments"] for k in idx])
+    return rec
 
 
 #: ``equivreg(VARIANT)``: the neighbourhoods of the supplement's ablation (on the paper's closed
@@ -242,14 +302,15 @@ def _with_search(extra: tuple[str, ...] = ()) -> tuple[str, ...]:
 
 def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tuple[float, ...] = ANGLES,
               limit: int | None = None, weights: str | None = None, dataset: str = "modelnet40", seed: int = 0,
-              progress: bool = True) -> dict[str, Any]:
-    """Run one suite: ``{"suite", "dataset", "results": [...], "per_class": {...}}`` (the JSON layout)."""
+              progress: bool = True, asymmetric: bool = False) -> dict[str, Any]:
+    """Run one suite: ``{"suite", "dataset", "results": [...], "per_class": {...}}`` (the JSON layout);
+    ``asymmetric``: ModelNet suites without :data:`SYMMETRIC_CLASSES`."""
     if methods is None:
         if suite == "ablation-neighbours":
             methods = ("equivreg(knn)", "equivreg(ball)")
         else:
             methods = scan_methods(weights) if suite.startswith(("7scenes", "3dmatch")) else DEFAULT_METHODS
-    cases, label = make_cases(suite, tuple(angles), limit=limit, dataset=dataset, seed=seed)
+    cases, label = make_cases(suite, tuple(angles), limit=limit, dataset=dataset, seed=seed, asymmetric=asymmetric)
     if not cases:
         raise InputError(f"{suite}: no pairs (check --limit and the data)")
     rng = np.random.default_rng(seed + 1)
@@ -275,8 +336,7 @@ def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tup
             for k, c in enumerate(cases):
                 groups[(c.condition, c.max_angle)].append(k)
             for (cond, angle), idx in sorted(groups.items(), key=lambda g: (g[0][0], g[0][1])):
-                rec = summarize([scores[k]["rot"] for k in idx], [scores[k]["trans"] for k in idx], [scores[k]["chamfer"] for k in idx])
-                results.append({"method": method, "max_angle": angle, "condition": cond, **rec, "seconds_per_pair": sec})
+                results.append({"method": method, "max_angle": angle, "condition": cond, **_record(cases, scores, idx), "seconds_per_pair": sec})
             classes: dict[str, list[float]] = defaultdict(list)
             for k, c in enumerate(cases):
                 if c.category and c.max_angle == max(angles):

@@ -1,17 +1,35 @@
-"""Registration metrics: isotropic rotation error (as RPM-Net), recalls, translation error, and a
-symmetry-insensitive modified Chamfer distance to the clean surface."""
+"""Registration metrics: isotropic rotation error (as RPM-Net), recalls, translation error, a
+symmetry-insensitive modified Chamfer distance to the clean surface and a recall by it, and
+3DMatch's registration recall (RMSE of the ground-truth correspondences, from ``gt.info``)."""
 
 from __future__ import annotations
 
+from collections import defaultdict
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from ..geometry import rotation_error_deg
+from ..geometry import matrix_to_quaternion, rotation_error_deg
 
-__all__ = ["rotation_errors", "translation_errors", "modified_chamfer", "summarize"]
+__all__ = [
+    "CHAMFER_RECALL", "RMSE_RECALL_M", "RECALL_RE_DEG", "RECALL_TE_M", "rotation_errors", "translation_errors", "modified_chamfer",
+    "chamfer_right", "transformation_rmse", "registration_recall", "summarize", "summarize_registration",
+]
+
+#: ``recall_chamfer``: a pair is right when its modified Chamfer distance exceeds the ground truth's
+#: by at most this fraction of the clean target's squared RMS radius. Neither RPM-Net nor
+#: GeoTransformer thresholds it (both report the mean), so it is calibrated here: 0.01 is the
+#: median excess of a 10° rotation error on ModelNet40 (36 noisy pairs: 0.010 r²; 5°: 0.003 r²,
+#: 20°: 0.037 r²), against a truth's own distance (noise, sampling) of about 0.005 r².
+CHAMFER_RECALL = 0.01
+#: 3DMatch's registration recall (Zeng et al. 2017, after the Redwood benchmark of Choi et al. 2015;
+#: as Predator and GeoTransformer evaluate it): correspondence RMSE at most 0.2 m.
+RMSE_RECALL_M = 0.2
+#: The recall of FCGF / Deep Global Registration (Choy et al. 2019, 2020): RE < 15° and TE < 30 cm.
+RECALL_RE_DEG, RECALL_TE_M = 15.0, 0.30
 
 
 def rotation_errors(R_est: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
@@ -45,10 +63,68 @@ def modified_chamfer(aligned_source: np.ndarray, target: np.ndarray, clean_targe
     return float((a**2).mean() + (b**2).mean())
 
 
-def summarize(rot_err: Sequence[float], trans_err: Sequence[float], chamfer: Sequence[float]) -> dict[str, float]:
-    """The per-(method, max angle) record of a benchmark table.
+def chamfer_right(chamfer: float, chamfer_truth: float, clean_target: np.ndarray) -> bool:
+    """Whether an estimate's modified Chamfer distance exceeds the ground truth pose's by at most
+    :data:`CHAMFER_RECALL` ``· r²``, ``r`` the RMS distance of ``clean_target [S, 3]`` to its centroid.
+    Relative to the truth's own distance, so that noise, sampling and partial overlap (target points
+    far from the clean source) are not counted as misalignment.
 
-    >>> abs(summarize([0.5, 3.0, 20.0], [0.0, 0.1, 0.2], [0.0, 0.0, 0.3])["recall_5deg"] - 2 / 3) < 1e-12
+    >>> p = np.random.default_rng(0).normal(size=(100, 3))
+    >>> chamfer_right(0.005, 0.0, p), chamfer_right(1.0, 0.99, p), chamfer_right(0.5, 0.0, p)
+    (True, True, False)
+    """
+    c = clean_target - clean_target.mean(axis=0)
+    return bool(chamfer - chamfer_truth <= CHAMFER_RECALL * float((c**2).sum(axis=1).mean()))
+
+
+def transformation_rmse(delta: np.ndarray, information: np.ndarray) -> float:
+    """3DMatch's approximate RMSE of a pair's correspondences under the error ``delta = T_gt⁻¹ · T_est``
+    ``[4, 4]`` (both mapping fragment ``j`` into ``i``): ``sqrt(ξᵀ Σ ξ / Σ₀₀)``, ``ξ = (t, q_x, q_y, q_z)``
+    of ``delta`` (unit quaternion, ``w ≥ 0``), ``Σ`` the pair's ``gt.info`` matrix, whose ``Σ₀₀`` is the
+    number of correspondences. As the toolbox's ``mrComputeTransformationError`` and Predator's
+    ``computeTransformationErr``; ``Σ`` linearises the rotation by its rotation vector ``ω`` while
+    ``q_xyz ≈ ω / 2``, so the rotation weighs a quarter of its exact share, as in every published number.
+
+    >>> bool(transformation_rmse(np.eye(4), np.eye(6)) == 0.0)
+    True
+    """
+    q = matrix_to_quaternion(torch.tensor(delta[:3, :3], dtype=torch.float64)).numpy()
+    xi = np.concatenate([delta[:3, 3], q[1:]])
+    return float(np.sqrt(max(float(xi @ information @ xi), 0.0) / information[0, 0]))
+
+
+def registration_recall(right: Sequence[bool], scenes: Sequence[str], fragments: Sequence[tuple[int, int]]) -> float | None:
+    """3DMatch's protocol: per scene, the fraction of its non-consecutive pairs (``|i − j| > 1``; the
+    consecutive ones are too easy) that are ``right``, averaged over the scenes; ``None`` without such a pair.
+
+    >>> registration_recall([True, False, True, True], ["a", "a", "a", "b"], [(0, 2), (0, 3), (0, 1), (4, 9)]) == (1 / 2 + 1) / 2
+    True
+    """
+    by_scene: dict[str, list[bool]] = defaultdict(list)
+    for ok, scene, (i, j) in zip(right, scenes, fragments):
+        if abs(i - j) > 1:
+            by_scene[scene].append(bool(ok))
+    return float(np.mean([np.mean(v) for v in by_scene.values()])) if by_scene else None
+
+
+def summarize_registration(rmse: Sequence[float], rot_err: Sequence[float], trans_err: Sequence[float], scenes: Sequence[str],
+                           fragments: Sequence[tuple[int, int]]) -> dict[str, Any]:
+    """The 3DMatch additions to a record: ``registration_recall`` (RMSE ≤ :data:`RMSE_RECALL_M`, as the
+    toolbox's ``p <= err2``), ``recall_re15_te30`` (rotation error < :data:`RECALL_RE_DEG` and translation
+    error in metres < :data:`RECALL_TE_M`, both in the fragments' frames), both by
+    :func:`registration_recall`, and the per-pair ``rmse`` (metres, in the pairs' order)."""
+    r, re, te = (np.asarray(x, dtype=np.float64) for x in (rmse, rot_err, trans_err))
+    return {
+        "registration_recall": registration_recall(r <= RMSE_RECALL_M, scenes, fragments),
+        "recall_re15_te30": registration_recall((re < RECALL_RE_DEG) & (te < RECALL_TE_M), scenes, fragments),
+        "rmse": [float(x) for x in r],
+    }
+
+
+def summarize(rot_err: Sequence[float], trans_err: Sequence[float], chamfer: Sequence[float], chamfer_ok: Sequence[bool]) -> dict[str, float]:
+    """The per-(method, max angle) record of a benchmark table; ``chamfer_ok`` per pair by :func:`chamfer_right`.
+
+    >>> abs(summarize([0.5, 3.0, 20.0], [0.0, 0.1, 0.2], [0.0, 0.0, 0.3], [True, True, False])["recall_5deg"] - 2 / 3) < 1e-12
     True
     """
     r = np.asarray(rot_err, dtype=np.float64)
@@ -60,5 +136,6 @@ def summarize(rot_err: Sequence[float], trans_err: Sequence[float], chamfer: Seq
         "recall_10deg": float((r <= 10.0).mean()),
         "translation_err": float(np.mean(trans_err)),
         "chamfer": float(np.mean(chamfer)),
+        "recall_chamfer": float(np.mean(np.asarray(chamfer_ok, dtype=bool))),
         "n": int(len(r)),
     }
