@@ -117,8 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
         "confidence), residual, singular_values, seconds, points, hypothesis (features, axes or search: "
         "which rotation --align kept), fit (its trimmed mean point-to-plane distance, input units; nearest-neighbour "
         "distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least 10 deg "
-        "away, or null: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (ratio >= 0.9: "
-        "then a warning goes to stderr), searched (whether the search set was among the hypotheses).\n"
+        "away, or null: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (the runner-up fits "
+        "nearly as well: a warning goes to stderr), reliable (not ambiguous, enough fitness, a tight inlier RMSE: "
+        "equivreg.registration.defaults; else a warning), searched (whether the search set was among the hypotheses).\n"
         "--pairs CSV: header 'source,target'; relative paths are taken from the CSV's folder; "
         "each pair's line prints as soon as its batch is done, in input order (JSON adds the CSV line number as 'line'); "
         "a row that cannot be registered prints {line, source, target, error} instead and the others go on; the exit "
@@ -278,6 +279,7 @@ def _print_text(res) -> None:  # noqa: ANN001
     print(f"hypothesis kept: {d.hypothesis} ({d.align.value}, refine {d.refine.value})   fit (mean {kind} distance): {d.fit:.4g}")
     if d.runner_up is not None:
         print(f"runner-up pose: {d.runner_up.angle_deg:.1f} deg away, fit ratio {d.runner_up.fit_ratio:.3f} (1 = fits as well)")
+    print(f"reliable: {'yes' if res.reliable else 'NO (ambiguous, little overlap or a loose fit: look at it)'}")
     print(f"features: conditioning {res.feature_conditioning:.3f}, residual {res.residual:.2e}")
 
 
@@ -285,7 +287,8 @@ def _print_pair_line(res) -> None:  # noqa: ANN001
     """One tab-separated line per pair of ``--pairs`` (text mode)."""
     t = "  ".join(f"{v:.6g}" for v in res.translation)
     print(f"{res.source}\t{res.target}\tangle={res.angle_deg:.3f}deg\ttranslation=[{t}]\tfitness={res.fitness:.3f}"
-          f"\tinlier_rmse={res.inlier_rmse:.4g}\thypothesis={res.diagnostics.hypothesis}\tambiguous={str(res.ambiguous).lower()}",
+          f"\tinlier_rmse={res.inlier_rmse:.4g}\thypothesis={res.diagnostics.hypothesis}\tambiguous={str(res.ambiguous).lower()}"
+          f"\treliable={str(res.reliable).lower()}",
           flush=True)
 
 
@@ -296,6 +299,12 @@ def _warn_result(res) -> None:  # noqa: ANN001
             f"{res.source} -> {res.target}: ambiguous: a pose {runner.angle_deg:.0f} deg away fits nearly as well "
             f"(fit ratio {runner.fit_ratio:.2f}); the shape looks symmetric, so the rotation may be one of several "
             "that fit equally well"
+        )
+    elif not res.reliable:
+        _warn(
+            f"{res.source} -> {res.target}: not reliable: fitness {res.fitness:.2f}, inlier RMSE "
+            f"{res.inlier_rmse / res.inlier_threshold:.2f} of the inlier distance: little overlap or a loose fit, "
+            "so the result may be wrong (look at it with --plot; for scans try --refine icp)"
         )
 
 

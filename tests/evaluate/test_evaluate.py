@@ -48,8 +48,10 @@ def test_every_method_runs_and_is_good_on_an_easy_pair(name):
     p = rng.normal(size=(400, 3)) * [1.0, 0.6, 0.3]
     p[:, 0] += 0.4 * p[:, 1] ** 2
     R = rot_z(10)
-    transforms, sec = run_method(name, [(p, p @ R.T + [0.05, 0, 0])], {"model": "init:tiny"})
+    estimates, sec = run_method(name, [(p, p @ R.T + [0.05, 0, 0])], {"model": "init:tiny"})
+    transforms = estimates.transforms
     assert transforms[0].shape == (4, 4) and sec > 0
+    assert (estimates.reliable is not None) == name.startswith("equivreg")  # only equivreg says when it failed
     assert rotation_errors(transforms[0][None, :3, :3], R[None])[0] < 5.0  # 10° from a copy: all succeed
 
 
@@ -62,7 +64,9 @@ def test_every_suite_runs_on_a_tiny_subset(suite, shared_data):
         assert set(r) >= {"method", "max_angle", "mean_deg", "median_deg", "recall_1deg", "recall_5deg", "recall_10deg",
                           "translation_err", "chamfer", "recall_chamfer", "seconds_per_pair", "n"}
         assert ("registration_recall" in r and "recall_re15_te30" in r and len(r["rmse"]) == r["n"]) == (suite == "3dmatch")
+        assert ("flag_catches" in r and "flag_false" in r) == r["method"].startswith("equivreg")
     assert "mean rotation error" in format_suite(res) and "recall Chamfer" in format_suite(res)
+    assert ("`reliable` flag" in format_suite(res)) == any(r["method"].startswith("equivreg") for r in res["results"])
 
 
 def test_modelnet10_suite_runs_and_skips_empty_grids(shared_data, monkeypatch):
@@ -169,3 +173,15 @@ def test_method_variants():
     for bad in ("equivreg(pca)", "icp(features)", "equivreg(features", "equivreg()"):
         with pytest.raises(InputError, match="unknown method"):
             benchmark._method_opts(bad, "init:tiny", 0)
+
+
+def test_the_flag_rates_count_wrong_results_by_the_kind_of_data():
+    """Objects: wrong beyond 10°; scans (metres): beyond 15° or 0.3 m."""
+    from equivreg.evaluate.benchmark import Case, _wrong
+
+    from equivreg.data import RegistrationPair
+
+    pair = RegistrationPair(np.zeros((3, 3)), np.zeros((3, 3)), np.eye(3), np.zeros(3), "noise", {})
+    obj, scan = Case(pair, 180.0, "chair", np.zeros((3, 3)), "noise"), Case(pair, 180.0, None, np.zeros((3, 3)), "partial", scan=True)
+    assert _wrong(obj, {"rot": 12.0, "trans": 0.0}) and not _wrong(scan, {"rot": 12.0, "trans": 0.1})
+    assert _wrong(scan, {"rot": 1.0, "trans": 0.5}) and not _wrong(obj, {"rot": 1.0, "trans": 0.5})

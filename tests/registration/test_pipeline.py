@@ -262,3 +262,18 @@ def test_verification_sees_the_denser_cloud_at_its_own_count(monkeypatch):
     sizes.clear()  # alone, the denser cloud's 512 points are sampled for the verification only
     alone = register(P, sparse, model=TINY, points=512)
     assert sizes == [(512, 300)] and np.allclose(alone.rotation, results[0].rotation, atol=1e-9)
+
+
+def test_reliable_needs_an_unambiguous_tight_fit_with_overlap():
+    import dataclasses
+
+    from equivreg.registration import defaults
+
+    P = asymmetric_cloud(400)
+    res = register(P, rotated_copy(P, 120, seed=3)[0], model=TINY)
+    assert res.reliable and res.to_dict()["reliable"] is True
+    little = dataclasses.replace(res, fitness=0.9 * defaults.RELIABLE_FITNESS)
+    loose = dataclasses.replace(res, inlier_rmse=1.1 * defaults.RELIABLE_RMSE * res.inlier_threshold)
+    runner = dataclasses.replace(res.diagnostics.runner_up, fit_ratio=defaults.AMBIGUOUS_RATIO)
+    ambiguous = dataclasses.replace(res, diagnostics=dataclasses.replace(res.diagnostics, runner_up=runner))
+    assert not little.reliable and not loose.reliable and ambiguous.ambiguous and not ambiguous.reliable

@@ -40,9 +40,9 @@ from tqdm import tqdm
 from ..data.perturb import CONDITIONS, RegistrationPair, adjacent_frames_pair, fragment_pair
 from ..errors import InputError
 from ..data.sampling import evenly_spaced
-from .methods import DEFAULT_METHODS, METHODS, run_method
+from .methods import DEFAULT_METHODS, METHODS, Estimates, run_method
 from .metrics import (
-    chamfer_right, modified_chamfer, rotation_errors, summarize, summarize_registration, transformation_rmse, translation_errors,
+    chamfer_right, flag_rates, modified_chamfer, rotation_errors, summarize, summarize_registration, transformation_rmse, translation_errors,
 )
 
 __all__ = ["Case", "SUITES", "ANGLES", "SYMMETRIC_CLASSES", "data_root", "make_cases", "fragment_error", "run_suite", "run_speed"]
@@ -70,6 +70,7 @@ class Case:
     category: str | None
     clean_source: np.ndarray  # [S, 3] the clean surface in the source frame (for the Chamfer metric)
     condition: str
+    scan: bool = False  # a real scan (metres): 7-Scenes frames, 3DMatch fragments
 
 
 def data_root() -> Path:
@@ -170,7 +171,7 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
                 else:
                     pair = adjacent_frames_pair(seq, f, f + 1, rng, max_angle_deg=float(angle), stride=2)
                     clean = _dense(pair.source, rng)
-                cases.append(Case(_shift(pair, rng), float(angle), None, clean, suite.split("-")[1]))
+                cases.append(Case(_shift(pair, rng), float(angle), None, clean, suite.split("-")[1], scan=True))
         return cases, label
     if suite == "3dmatch":
         from ..data.scans import ThreeDMatchScene
@@ -183,7 +184,7 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
             scene, fp = pairs[k]
             for angle in angles:
                 pair = fragment_pair(scene, fp, rng, max_angle_deg=float(angle), condition="3dmatch")
-                cases.append(Case(_shift(pair, rng), float(angle), scene.name, _dense(pair.source, rng), "3dmatch"))
+                cases.append(Case(_shift(pair, rng), float(angle), scene.name, _dense(pair.source, rng), "3dmatch", scan=True))
         return cases, label
     raise InputError(f"unknown suite {suite!r}: choose from {', '.join(SUITES)} (or all, speed)")
 
@@ -229,9 +230,22 @@ def _evaluate(cases: list[Case], transforms: list[np.ndarray], rng: np.random.Ge
     return out
 
 
+#: What counts as a wrong result for the failure flag (the partial-overlap issue's definition): more
+#: than 10° off on objects; more than 15° or 0.3 m (RE/TE, the scans' units: metres) on scans.
+WRONG_OBJECT_DEG, WRONG_SCAN_DEG, WRONG_SCAN_M = 10.0, 15.0, 0.3
+
+
+def _wrong(case: Case, score: dict[str, Any]) -> bool:
+    if case.scan:
+        return score["rot"] > WRONG_SCAN_DEG or score.get("te", score["trans"]) > WRONG_SCAN_M
+    return score["rot"] > WRONG_OBJECT_DEG
+
+
 def _record(cases: list[Case], scores: list[dict[str, float]], idx: list[int]) -> dict[str, Any]:
     """The summary of the pairs ``idx``: :func:`summarize`, and :func:`summarize_registration` on 3DMatch."""
     rec: dict[str, Any] = summarize(*([scores[k][key] for k in idx] for key in ("rot", "trans", "chamfer", "chamfer_ok")))
+    if all("reliable" in scores[k] for k in idx):
+        rec |= flag_rates([not scores[k]["reliable"] for k in idx], [_wrong(cases[k], scores[k]) for k in idx])
     if all("rmse" in scores[k] for k in idx):
         rec |= summarize_registration([scores[k]["rmse"] for k in idx], [scores[k]["rot"] for k in idx], [scores[k]["te"] for k in idx],
                                       [cases[k].category for k in idx], [cases[k].pair.meta["fragments"] for k in idx])
@@ -300,6 +314,21 @@ def _with_search(extra: tuple[str, ...] = ()) -> tuple[str, ...]:
     return (*DEFAULT_METHODS[:2], *extra, SEARCH, *DEFAULT_METHODS[2:])
 
 
+def _run(name: str, pairs: list[tuple[np.ndarray, np.ndarray]], opts: dict, bar: tqdm) -> tuple[Estimates, float]:
+    """A method's estimates for every pair and its seconds per pair (batched, or pair by pair)."""
+    if METHODS[name].batched:
+        estimates, sec = run_method(name, pairs, opts)
+        bar.update(len(pairs))
+        return estimates, sec
+    transforms, total = [], 0.0
+    for pr in pairs:
+        one, s = run_method(name, [pr], opts)
+        transforms.append(one.transforms[0])
+        total += s
+        bar.update()
+    return Estimates(transforms), total / len(pairs)
+
+
 def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tuple[float, ...] = ANGLES,
               limit: int | None = None, weights: str | None = None, dataset: str = "modelnet40", seed: int = 0,
               progress: bool = True, asymmetric: bool = False) -> dict[str, Any]:
@@ -320,18 +349,11 @@ def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tup
         for method in methods:
             name, opts = _method_opts(method, weights, seed)
             pairs = [(c.pair.source, c.pair.target) for c in cases]
-            if METHODS[name].batched:
-                transforms, sec = run_method(name, pairs, opts)
-                bar.update(len(pairs))
-            else:
-                transforms, total = [], 0.0
-                for pr in pairs:
-                    T, s = run_method(name, [pr], opts)
-                    transforms.append(T[0])
-                    total += s
-                    bar.update()
-                sec = total / len(pairs)
-            scores = _evaluate(cases, transforms, rng)
+            estimates, sec = _run(name, pairs, opts, bar)
+            scores = _evaluate(cases, estimates.transforms, rng)
+            if estimates.reliable is not None:
+                for score, reliable in zip(scores, estimates.reliable):
+                    score["reliable"] = reliable
             groups: dict[tuple, list[int]] = defaultdict(list)
             for k, c in enumerate(cases):
                 groups[(c.condition, c.max_angle)].append(k)

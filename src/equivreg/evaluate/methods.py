@@ -34,21 +34,29 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from ..cloud import point_spacing, principal_frames
 from ..registration.refine import icp, refine_icp
 
-__all__ = ["Method", "METHODS", "DEFAULT_METHODS", "run_method"]
+__all__ = ["Method", "METHODS", "DEFAULT_METHODS", "Estimates", "run_method"]
 
 Pair = tuple[np.ndarray, np.ndarray]
+
+
+class Estimates(NamedTuple):
+    """A method's answers: 4x4 transforms, and (equivreg only) whether each passed its failure checks."""
+
+    transforms: list[np.ndarray]
+    reliable: list[bool] | None = None
 
 
 @dataclass(frozen=True)
 class Method:
     name: str
-    run: Callable[[Sequence[Pair], dict], list[np.ndarray]]  # pairs, options -> 4x4 transforms
+    run: Callable[[Sequence[Pair], dict], list[np.ndarray] | Estimates]  # pairs, options -> 4x4 transforms
     batched: bool = False
 
 
@@ -115,15 +123,15 @@ def pca(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
-def _equivreg(pairs: Sequence[Pair], opts: dict) -> list[np.ndarray]:
+def _equivreg(pairs: Sequence[Pair], opts: dict) -> Estimates:
     from ..registration import register_many
 
     results = register_many(list(pairs), model=opts.get("model"), points=opts.get("points", 1024), seed=opts.get("seed", 0),
                             align=opts.get("align", "verify"), refine=opts.get("refine", "fast"))
-    return [r.transformation for r in results]
+    return Estimates([r.transformation for r in results], [r.reliable for r in results])
 
 
-def _equivreg_icp(pairs: Sequence[Pair], opts: dict) -> list[np.ndarray]:
+def _equivreg_icp(pairs: Sequence[Pair], opts: dict) -> Estimates:
     return _equivreg(pairs, opts | {"refine": "icp"})
 
 
@@ -144,11 +152,12 @@ METHODS: dict[str, Method] = {
 DEFAULT_METHODS = ("equivreg", "equivreg+icp", "equivreg(verify)", "equivreg(features)", "equivreg(axes)", "icp", "icp-plane", "fpfh-ransac", "fgr", "fpfh-ransac+icp", "pca")
 
 
-def run_method(name: str, pairs: Sequence[Pair], opts: dict) -> tuple[list[np.ndarray], float]:
-    """Transforms for every pair, and the wall time per pair."""
+def run_method(name: str, pairs: Sequence[Pair], opts: dict) -> tuple[Estimates, float]:
+    """The estimates for every pair, and the wall time per pair."""
     import open3d as o3d
 
     o3d.utility.random.seed(opts.get("seed", 0))  # RANSAC is randomised: the same draw every run
     start = time.perf_counter()
-    transforms = METHODS[name].run(pairs, opts)
-    return transforms, (time.perf_counter() - start) / max(1, len(pairs))
+    out = METHODS[name].run(pairs, opts)
+    seconds = (time.perf_counter() - start) / max(1, len(pairs))
+    return (out if isinstance(out, Estimates) else Estimates(list(out))), seconds

@@ -16,7 +16,7 @@ from ..geometry import matrix_to_quaternion, rotation_error_deg
 
 __all__ = [
     "CHAMFER_RECALL", "RMSE_RECALL_M", "RECALL_RE_DEG", "RECALL_TE_M", "rotation_errors", "translation_errors", "modified_chamfer",
-    "chamfer_right", "transformation_rmse", "registration_recall", "summarize", "summarize_registration",
+    "chamfer_right", "transformation_rmse", "registration_recall", "summarize", "summarize_registration", "flag_rates",
 ]
 
 #: ``recall_chamfer``: a pair is right when its modified Chamfer distance exceeds the ground truth's
@@ -139,3 +139,14 @@ def summarize(rot_err: Sequence[float], trans_err: Sequence[float], chamfer: Seq
         "recall_chamfer": float(np.mean(np.asarray(chamfer_ok, dtype=bool))),
         "n": int(len(r)),
     }
+
+
+def flag_rates(flagged: Sequence[bool], wrong: Sequence[bool]) -> dict[str, float | None]:
+    """How a failure flag does: the fraction of wrong results it flags (``flag_catches``) and of right
+    ones it flags too (``flag_false``); ``None`` where there are none of that kind.
+
+    >>> flag_rates([True, False, True, False], [True, True, False, False]) == {"flag_catches": 0.5, "flag_false": 0.5}
+    True
+    """
+    f, w = np.asarray(flagged, dtype=bool), np.asarray(wrong, dtype=bool)
+    return {"flag_catches": float(f[w].mean()) if w.any() else None, "flag_false": float(f[~w].mean()) if (~w).any() else None}

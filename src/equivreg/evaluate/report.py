@@ -75,6 +75,10 @@ _REGISTRATION_COLUMNS = (
 )
 
 
+def _flag_cell(rec: dict[str, Any]) -> str:
+    return " / ".join("–" if rec.get(k) is None else f"{rec[k]:.2f}" for k in ("flag_catches", "flag_false"))
+
+
 def format_suite(res: dict[str, Any]) -> str:
     """Markdown tables: mean error (rows methods, columns max angle or condition), on 3DMatch also the
     registration recall per column, then median, recalls, Chamfer and its recall, translation error
@@ -103,6 +107,11 @@ def format_suite(res: dict[str, Any]) -> str:
         recalls = _table(head, [[m, *(_recall(v[c]["registration_recall"]) if c in v else "" for c in cols)] for m, v in by_method.items()])
         parts += [f"Registration recall (3DMatch: RMSE of the ground-truth correspondences ≤ {RMSE_RECALL_M:g} m, non-consecutive "
                   "fragment pairs, mean over scenes):", "", recalls, ""]
+    flagged = {m: v for m, v in by_method.items() if any("flag_catches" in r for r in v.values())}
+    if flagged:
+        flags = _table(head, [[m, *(_flag_cell(v[c]) if c in v else "" for c in cols)] for m, v in flagged.items()])
+        parts += ["`reliable` flag (equivreg's failure check): share of the wrong results it flags / share of the right ones "
+                  "it flags too (wrong: > 10° on objects; > 15° or > 0.3 m on scans):", "", flags, ""]
     parts += [f"At {'condition ' + str(last) if ablation else f'max angle {last:g}°'}:", "", detail, "",
               f"recall Chamfer: pairs whose modified Chamfer distance exceeds the ground truth's by at most {CHAMFER_RECALL:.0%} of the "
               "target's squared RMS radius (about a 10° error's; symmetric equivalents count as right). "

@@ -10,7 +10,7 @@ from __future__ import annotations
 __all__ = [
     "POINTS", "BATCH_SIZE", "MAX_ENCODED_POINTS", "MAX_COORDINATE", "MIN_GAP", "SPIN_GAP", "SPINS", "SEARCH_BASES",
     "SEARCH_FIT", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO",
-    "AMBIGUOUS_RATIO", "ICP_THRESHOLD", "ICP_MAX_ITERATIONS", "INLIER_THRESHOLD",
+    "AMBIGUOUS_RATIO", "ICP_THRESHOLD", "ICP_MAX_ITERATIONS", "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE",
 ]
 
 # --- the encoder's input -------------------------------------------------------------------------
@@ -63,3 +63,9 @@ ICP_MAX_ITERATIONS = 50
 #: :func:`~equivreg.registration.evaluate`'s default inlier distance, in target point spacings
 #: (ICP's correspondence distance: what the refinement itself counts as a match).
 INLIER_THRESHOLD = ICP_THRESHOLD
+
+# --- the failure decision (RegistrationResult.reliable) -----------------------------------------
+#: Below this fitness the clouds barely overlap after the transform: not reliable.
+RELIABLE_FITNESS = 0.3
+#: Above this inlier RMSE, as a fraction of the inlier threshold, the fit is loose: not reliable.
+RELIABLE_RMSE = 0.5

@@ -98,6 +98,15 @@ class RegistrationResult:
         return runner is not None and runner.fit_ratio >= defaults.AMBIGUOUS_RATIO
 
     @property
+    def reliable(self) -> bool:
+        """Whether the result passes the failure checks: not :attr:`ambiguous`, ``fitness`` at least
+        ``RELIABLE_FITNESS`` and ``inlier_rmse`` at most ``RELIABLE_RMSE`` of ``inlier_threshold``.
+        ``False`` means: do not trust it without a look (``--plot``). How often it catches wrong
+        results, per benchmark suite: ``docs/results.md`` (flag columns); the choice: ``docs/tuning.md``."""
+        return (not self.ambiguous and self.fitness >= defaults.RELIABLE_FITNESS
+                and self.inlier_rmse <= defaults.RELIABLE_RMSE * self.inlier_threshold)
+
+    @property
     def quaternion(self) -> np.ndarray:
         """``(w, x, y, z)`` unit quaternion of :attr:`rotation`, ``w >= 0``."""
         return matrix_to_quaternion(torch.from_numpy(self.rotation)).numpy()
@@ -133,5 +142,6 @@ class RegistrationResult:
             "runner_up": diag["runner_up"],
             "searched": diag["searched"],
             "ambiguous": self.ambiguous,
+            "reliable": self.reliable,
             "points": diag["points"],
         }
