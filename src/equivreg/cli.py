@@ -447,6 +447,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
     from .evaluate import SUITES, format_quoted, format_speed, format_suite, plot_suite, results_page, run_speed, run_suite, write_json
+    from .evaluate.report import plot_example
 
     methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else None
     try:
@@ -474,7 +475,8 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
             write_json(res, out / "json" / f"{suite}.json")
             if suite not in ("speed", "ablation-neighbours"):
                 plot_suite(res, out / "plots" / f"{suite}.png")
-                plots[suite] = f"plots/{suite}.png"
+                plot_example(suite, out / "plots" / f"{suite}-example.png", weights=weights)
+                plots |= {suite: f"plots/{suite}.png", f"{suite} example": f"plots/{suite}-example.png"}
             results.append(res)
             print(format_speed(res) if suite == "speed" else format_suite(res), end="\n\n", flush=True)
         options = (("limit", args.limit), ("methods", args.methods), ("weights", args.weights if weights else None),

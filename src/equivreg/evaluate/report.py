@@ -151,8 +151,16 @@ def write_json(res: dict[str, Any], path: str | Path) -> None:
     atomic_write_text(path, json.dumps(res, indent=2))
 
 
+#: Line styles cycled with the colours, so that no two of up to 20 methods look alike and lines that
+#: coincide (e.g. methods exact on rotated copies) stay visible as different dashes and markers.
+_STYLES = (("-", "o"), ("--", "s"), (":", "^"), ("-.", "D"))
+
+
 def plot_suite(res: dict[str, Any], path: str | Path) -> None:
-    """Mean rotation error against the max initial angle, one line per method (log scale)."""
+    """Mean rotation error against the max initial angle, one line per method (log scale); every
+    method its own colour (tab20) and dash/marker, the legend beside the axes, the title wrapped."""
+    import textwrap
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -161,20 +169,37 @@ def plot_suite(res: dict[str, Any], path: str | Path) -> None:
     by_method: dict[str, list[tuple[float, float]]] = defaultdict(list)
     for r in res["results"]:
         by_method[r["method"]].append((r["max_angle"], r["mean_deg"]))
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
-    for m, pts in by_method.items():
+    colours = plt.get_cmap("tab20").colors
+    fig, ax = plt.subplots(figsize=(8.6, 4.4), dpi=120)
+    for k, (m, pts) in enumerate(by_method.items()):
         pts.sort()
-        ax.plot([a for a, _ in pts], [max(e, 1e-6) for _, e in pts], marker="o", label=m)
+        line, marker = _STYLES[k % len(_STYLES)]
+        ax.plot([a for a, _ in pts], [max(e, 1e-6) for _, e in pts], linestyle=line, marker=marker, markersize=4,
+                color=colours[(2 * k) % 20 if k < 10 else (2 * k + 1) % 20], label=m, alpha=0.9)
     ax.set_yscale("log")
     ax.set_xlabel("max initial rotation angle (°)")
     ax.set_ylabel("mean rotation error (°)")
-    ax.set_title(f"{res['suite']} — {res['dataset']}", fontsize=9)
+    ax.set_title("\n".join(textwrap.wrap(f"{res['suite']} — {res['dataset']}", 80)), fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp)
     plt.close(fig)
+
+
+def plot_example(suite: str, path: str | Path, *, weights: str | None = None) -> None:
+    """A picture of one pair of ``suite`` (its first pair at 180°) before and after the default
+    registration (:func:`equivreg.plot.plot_registration`)."""
+    from ..plot import plot_registration
+    from ..registration import register
+    from .benchmark import make_cases
+
+    cases, label = make_cases(suite, (180.0,), limit=1)
+    case = cases[0]
+    result = register(case.pair.source, case.pair.target, model=weights)
+    plot_registration(case.pair.source, case.pair.target, result, path,
+                      title=f"{suite}: {case.category or 'a pair'}, 180° ({label})")
 
 
 #: What the equivreg rows are (the baselines' parameters are in ``equivreg/evaluate/methods.py``).
@@ -210,6 +235,8 @@ def results_page(results: list[dict[str, Any]], *, weights: str, command: str, p
         body += [f"## {res['suite']}", "", format_speed(res) if res["suite"] == "speed" else format_suite(res), ""]
         if res["suite"] in plots:
             body += [f"![{res['suite']}]({plots[res['suite']]})", ""]
+        if f"{res['suite']} example" in plots:
+            body += [f"One pair (the default, before and after): ![{res['suite']} example]({plots[res['suite'] + ' example']})", ""]
         quoted = format_quoted(res["suite"])
         if quoted:
             body += [quoted, ""]
