@@ -121,8 +121,9 @@ def test_bad_checkpoints_raise_clear_errors(tmp_path):
     payload = torch.load(tmp_path / "ok.pt", weights_only=True)
     payload["encoder"]["hidden"] = 20  # weights no longer fit the config
     torch.save(payload, tmp_path / "mismatch.pt")
-    with pytest.raises(CheckpointError, match="incompatible checkpoint"):
+    with pytest.raises(CheckpointError, match=r"incompatible checkpoint .*weights of another shape \(first: ") as info:
         load_checkpoint(tmp_path / "mismatch.pt")
+    assert "\n" not in str(info.value)  # one line that says what differs, not torch's first line
     payload["version"] = 99
     torch.save(payload, tmp_path / "future.pt")
     with pytest.raises(CheckpointError, match="version 99"):

@@ -104,6 +104,23 @@ def check_finite_weights(model: nn.Module, path: str | os.PathLike[str]) -> None
             raise CheckpointError(f"{path}: weight {name} holds NaN or Inf values: use an earlier checkpoint")
 
 
+def _load_weights(model: EquivRegModel, state: Any, path: Path) -> None:
+    """``model.load_state_dict(state)``, or one :class:`CheckpointError` line that says what differs."""
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: incompatible checkpoint (no weights in it)")
+    own = model.state_dict()
+    missing, unexpected = sorted(set(own) - set(state)), sorted(set(state) - set(own))
+    shapes = [k for k in own if k in state and getattr(state[k], "shape", None) != own[k].shape]
+    if missing or unexpected or shapes:
+        parts = [f"{len(v)} {what} (first: {v[0]})" for v, what in ((missing, "weights missing"), (unexpected, "unknown weights"),
+                                                                    (shapes, "weights of another shape")) if v]
+        raise CheckpointError(f"{path}: incompatible checkpoint for its {model.encoder_config} model: {'; '.join(parts)}")
+    try:
+        model.load_state_dict(state)
+    except (RuntimeError, TypeError) as exc:
+        raise CheckpointError(f"{path}: incompatible checkpoint ({exc})".replace("\n", " ")) from None
+
+
 def load_checkpoint(path: str | os.PathLike[str]) -> EquivRegModel:
     """Load a checkpoint written by :func:`save_checkpoint` (``weights_only``: it cannot run code)."""
     path = Path(path)
@@ -125,9 +142,9 @@ def load_checkpoint(path: str | os.PathLike[str]) -> EquivRegModel:
             name=str(payload.get("name", path.stem)),
             trained=bool(payload.get("trained", True)),
         )
-        model.load_state_dict(payload["state_dict"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise CheckpointError(f"{path}: incompatible checkpoint ({exc})".splitlines()[0]) from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: incompatible checkpoint (its model settings: {exc})".splitlines()[0]) from None
+    _load_weights(model, payload.get("state_dict"), path)
     check_finite_weights(model, path)
     return model.eval()
 
