@@ -78,6 +78,7 @@ def test_bad_arguments_and_inputs_exit_2_with_one_line(tmp_path, capsys):
         ([str(tmp_path / "huge.npy"), t], "rescale"),
         ([s, t, "--output", s], "overwrite an input"),
         ([s, t, "--output", str(tmp_path / "no" / "a.ply")], "does not exist"),
+        ([s, t, "--device", "tpu:7"], "device"),
     ]:
         code, out, err = run(capsys, "register", *argv, "--weights", "init:tiny")
         assert code == 2 and message in one_error_line(err), (argv, err)

@@ -82,6 +82,8 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--votes", type=_int_at_least(1), default=1, metavar="V",
                    help="average the features of V subsets of clouds larger than --points (less sampling noise; "
                    "rotated copies are exact only with 1)")
+    p.add_argument("--device", default="cpu", help="where the encoder runs: cpu (default), cuda, cuda:1 ... (needs a CUDA "
+                   "build of torch and a GPU)")
     p.add_argument("--match-points", action=argparse.BooleanOptionalAction, default=True,
                    help="subsample both clouds of a pair to the smaller one's count, so that the encoder sees "
                    "one density on both sides (default: on)")
@@ -333,7 +335,7 @@ def _check_output(args: argparse.Namespace) -> None:
 
 def _registration_options(args: argparse.Namespace) -> dict:
     return {"points": args.points or None, "sampling": args.sampling, "seed": args.seed, "refine": args.refine,
-            "votes": args.votes, "match_points": args.match_points, "align": args.align}
+            "votes": args.votes, "match_points": args.match_points, "align": args.align, "device": args.device}
 
 
 def _cmd_register(args: argparse.Namespace) -> int:
