@@ -167,3 +167,24 @@ def test_rows_with_nan_are_dropped_with_a_warning(tmp_path, capsys):
     code, out, err = run(capsys, "register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--json", "--weights", "init:tiny")
     assert code == 0 and "dropped 20 of 200 points with NaN or Inf" in err
     assert json.loads(out)["points"][0] == 180
+
+
+def test_a_row_that_cannot_be_registered_does_not_stop_the_others(tmp_path, capsys):
+    csv_path = write_pairs(tmp_path, 3)
+    np.save(tmp_path / "t1.npy", np.outer(np.linspace(0, 1, 60), [1, 2, 3]))  # row 2 (CSV line 3): a collinear cloud
+    code, out, err = run(capsys, "register", "--pairs", str(csv_path), "--json", "--weights", "init:tiny", "--batch", "3")
+    records = [json.loads(line) for line in out.splitlines()]
+    assert code == 2 and [r["line"] for r in records] == [2, 3, 4]
+    assert "collinear" in records[1]["error"] and "rotation" in records[0] and "rotation" in records[2]
+
+
+def test_unwritable_outputs_are_one_line_errors(tmp_path, capsys):
+    P = asymmetric_cloud(200)
+    np.save(tmp_path / "s.npy", P)
+    np.save(tmp_path / "t.npy", rotated(P, seed=1)[0])
+    (tmp_path / "taken.png").mkdir()
+    code, _, err = run(capsys, "register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--plot", str(tmp_path / "taken.png"))
+    assert code == 2 and "names a folder" in one_error_line(err)
+    code, _, err = run(capsys, "benchmark", "modelnet-noise", "--limit", "1", "--angles", "0", "--methods", "pca",
+                       "--json", str(tmp_path / "missing" / "r.json"))
+    assert code == 2 and "r.json" in one_error_line(err)

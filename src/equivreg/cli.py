@@ -43,23 +43,23 @@ def _showwarning(message, category, filename, lineno, file=None, line=None) -> N
     _warn(str(message))
 
 
-def _int_at_least(low: int):  # noqa: ANN202
-    """An argparse type: an integer ``>= low`` (argparse turns the error into exit 2 with usage)."""
+def _int_at_least(low: int, high: int | None = None):  # noqa: ANN202
+    """An argparse type: an integer ``>= low`` (and ``<= high``); argparse turns the error into exit 2 with usage."""
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+        if value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"must be >= {low}{'' if high is None else f' and <= {high}'}, got {value}")
         return value
 
     parse.__name__ = f"integer >= {low}"
     return parse
 
 
-SEED = _int_at_least(0)
+SEED = _int_at_least(0, 2**32 - 1)  # every seed the data, training and registration seeds take
 
 
 def _add_model_options(p: argparse.ArgumentParser) -> None:
@@ -305,13 +305,14 @@ def _warn_result(res) -> None:  # noqa: ANN001
     elif not res.reliable:
         _warn(
             f"{res.source} -> {res.target}: not reliable: fitness {res.fitness:.2f}, inlier RMSE "
-            f"{res.inlier_rmse / res.inlier_threshold:.2f} of the inlier distance: little overlap or a loose fit, "
+            f"{res.inlier_rmse / max(res.inlier_threshold, 1e-300):.2f} of the inlier distance: little overlap or a loose fit, "
             "so the result may be wrong (look at it with --plot; for scans try --refine icp)"
         )
 
 
 def _check_output(args: argparse.Namespace) -> None:
-    """``--output`` must be a new file or an old output, never one of the inputs; ``--plot`` a PNG."""
+    """``--output`` and ``--plot`` may name any file but the inputs (an existing one is replaced, atomically),
+    in an existing folder; ``--plot`` a PNG, ``--output`` a PLY (or a mesh suffix for a mesh source)."""
     from .io import MESH_SUFFIXES, is_mesh_file
 
     for option, value in (("--output", args.output), ("--plot", args.plot)):
@@ -323,6 +324,8 @@ def _check_output(args: argparse.Namespace) -> None:
                 raise InputError(f"{out}: {option} would overwrite an input file; choose another name")
         if not out.parent.is_dir():
             raise InputError(f"{out}: folder {out.parent} does not exist")
+        if out.is_dir():
+            raise InputError(f"{out}: {option} names a folder; give a file name")
     if args.plot and Path(args.plot).suffix.lower() != ".png":
         raise InputError(f"{args.plot}: --plot writes a PNG picture; give a name ending in .png")
     if args.output:
@@ -373,6 +376,30 @@ def _cmd_register(args: argparse.Namespace) -> int:
     return 0
 
 
+def _register_rows(good: list[PairRow], clouds: dict, model, args: argparse.Namespace, batch: list[PairRow]) -> list:  # noqa: ANN001
+    """The results of the rows ``good`` (read already), batched; if the batch is refused (a cloud that
+    cannot be registered: collinear, too few points...), pair by pair, and each refused row gets its
+    error in ``batch`` instead of a result."""
+    from .registration import register_many
+
+    def run(rows: list[PairRow]) -> list:
+        return register_many([(clouds[r.source], clouds[r.target]) for r in rows], model=model,
+                             names=[(r.source, r.target) for r in rows], **_registration_options(args))
+
+    if not good:
+        return []
+    try:
+        return run(good)
+    except InputError:
+        results = []
+        for row in good:
+            try:
+                results += run([row])
+            except InputError as exc:
+                batch[batch.index(row)] = dataclasses.replace(row, error=str(exc))
+        return results
+
+
 def _register_pairs(args: argparse.Namespace) -> int:
     """``--pairs``: each pair's line printed (and flushed) as soon as its batch is done, in input order;
     a bad row gives an error line (stdout, with its CSV line number) and a warning, and the rest go on.
@@ -380,7 +407,6 @@ def _register_pairs(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from .io import read_points
-    from .registration import register_many
 
     rows = _read_pairs(args.pairs)
     model, failed = None, 0
@@ -397,9 +423,7 @@ def _register_pairs(args: argparse.Namespace) -> int:
                     except InputError as exc:
                         batch[batch.index(row)] = dataclasses.replace(row, error=str(exc))
             model = model or (load_model(args.weights) if good else None)
-            results = iter(register_many([(clouds[r.source], clouds[r.target]) for r in good], model=model,
-                                         names=[(r.source, r.target) for r in good], **_registration_options(args))
-                           if good else [])
+            results = iter(_register_rows(good, clouds, model, args, batch))
             for row in batch:
                 if row.error is not None:
                     failed += 1
@@ -419,8 +443,18 @@ def _register_pairs(args: argparse.Namespace) -> int:
     return 2 if failed else 0
 
 
+def _need(module: str, extra: str, purpose: str) -> None:
+    """Refuse to start work that would fail later for a missing optional dependency."""
+    import importlib.util
+
+    if importlib.util.find_spec(module) is None:
+        raise InputError(f"{purpose} needs {module}: pip install 'equivreg[{extra}]'")
+
+
 def _cmd_prepare(args: argparse.Namespace) -> int:
     from .data.prepare import PrepareConfig, prepare
+
+    _need("skimage", "train", "prepare (the watertight repair's marching cubes)")
 
     cfg = PrepareConfig(
         surface_points=args.surface_points,
@@ -451,6 +485,8 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
     from .evaluate import SUITES, format_quoted, format_speed, format_suite, plot_suite, results_page, run_speed, run_suite, write_json
     from .evaluate.report import plot_example
 
+    if args.suite == "all" or args.plot:
+        _need("matplotlib", "bench", "benchmark plots")
     methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else None
     try:
         angles = tuple(float(a) for a in args.angles.split(","))
@@ -560,6 +596,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # stdout closed early (`| head`): stop quietly, and keep Python from complaining at exit
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         print("equivreg: error: output closed before everything was written", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file the command writes: read-only folder, a folder in the way, a full disk
+        print(f"equivreg: error: {exc.filename or 'a file'}: cannot write or read ({exc.strerror or exc})", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("equivreg: interrupted", file=sys.stderr)

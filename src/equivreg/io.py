@@ -29,7 +29,7 @@ import numpy as np
 from ._files import atomic_path
 from .errors import InputError, InvalidPointsWarning
 
-__all__ = ["MAX_POINTS", "POINT_SUFFIXES", "MESH_SUFFIXES", "check_readable", "read_points", "write_ply", "write_moved", "is_mesh_file"]
+__all__ = ["MAX_POINTS", "POINT_SUFFIXES", "MESH_SUFFIXES", "check_readable", "read_points", "write_ply", "write_moved", "is_mesh_file", "sample_mesh"]
 
 POINT_SUFFIXES = (".ply", ".pcd", ".xyz", ".txt", ".csv", ".pts", ".npy", ".npz")
 MESH_SUFFIXES = (".off", ".obj", ".stl", ".glb", ".gltf", ".ply")
@@ -471,6 +471,17 @@ def _sample_mesh(mesh, path: Path, n: int, seed: int) -> np.ndarray:
     return np.asarray(pts, dtype=np.float64)
 
 
+def sample_mesh(vertices: np.ndarray, faces: np.ndarray, name: str, *, n: int = DEFAULT_MESH_SAMPLES, seed: int = 0,
+                max_points: int = MAX_POINTS) -> np.ndarray:
+    """``n`` points ``[n, 3]`` sampled on a mesh given as arrays (as a mesh file is read: the same
+    checks, the same seeded sampling); :class:`InputError` naming ``name`` for a broken mesh."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64).reshape(-1, 3), process=False)
+    _check_mesh(mesh, Path(name), max_points)
+    return _sample_mesh(mesh, Path(name), n, seed)
+
+
 def _load_trimesh(path: Path):  # noqa: ANN202
     """What trimesh loads from ``path``, a scene's geometry joined into one mesh."""
     import trimesh
@@ -599,6 +610,8 @@ def write_moved(source: str | os.PathLike[str], points: np.ndarray, transformati
     T = np.asarray(transformation, dtype=np.float64)
     mesh = _mesh_of(Path(source))
     if mesh is None:
+        if Path(path).suffix.lower() != ".ply":
+            raise InputError(f"{path}: {source} is a point cloud, written as PLY: give a name ending in .ply")
         write_ply(path, np.asarray(points, dtype=np.float64) @ T[:3, :3].T + T[:3, 3])
         return
     if Path(path).suffix.lower() not in MESH_SUFFIXES:
@@ -615,5 +628,10 @@ def _mesh_of(path: Path):  # noqa: ANN202
         return None
     import trimesh
 
-    loaded = _load_trimesh(path)
+    try:
+        loaded = _load_trimesh(path)
+    except InputError:
+        raise
+    except Exception as exc:  # it was read once already; a second failure is still one line
+        raise InputError(f"{path}: cannot read the mesh again to move it ({type(exc).__name__})") from None
     return loaded if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces) else None

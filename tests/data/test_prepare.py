@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from equivreg._files import TMP_SUFFIX
+from equivreg._files import LOCK_NAME, TMP_SUFFIX
 from equivreg.cli import main
 from equivreg.data.datasets import OccNetDataset
 from equivreg.data.occnet import SHAPE_MARKER, read_occnet_shape
@@ -83,7 +83,7 @@ def test_prepare_resumes_and_reports_rejects(tmp_path, mesh_folder):
     (killed / SHAPE_MARKER).touch()
     (killed / "pointcloud.npz").write_bytes(b"partial")
     third = prepare(root, out, CFG, workers=1, progress=False)
-    assert third.written == [victim] and not list(out.glob(".*"))
+    assert third.written == [victim] and [p.name for p in out.glob(".*")] == [LOCK_NAME]  # the lock file stays
     assert len(OccNetDataset(out)) == len(shapes)
 
 
@@ -172,7 +172,7 @@ def test_prepare_refuses_to_overwrite_lists_it_did_not_write(tmp_path, mesh_fold
     (out / "train.lst").write_text("chair_0001\n")  # an OccNet category folder, say
     with pytest.raises(InputError, match="train.lst not written by equivreg prepare"):
         prepare(root, out, FAST, workers=1, progress=False)
-    assert _files(out) == {Path("train.lst"): b"chair_0001\n"}
+    assert {k: v for k, v in _files(out).items() if k != Path(LOCK_NAME)} == {Path("train.lst"): b"chair_0001\n"}  # + its own lock
 
 
 def test_output_errors_are_one_line_input_errors(tmp_path, mesh_folder, monkeypatch):
@@ -271,3 +271,17 @@ def test_the_portable_watch_ends_an_orphaned_worker():
         line = proc.stdout.readline().strip()  # the worker's pid, once it runs
         alive = _kill_and_watch(proc, {int(line)} if line else set())
     assert line and not alive
+
+
+def test_a_second_prepare_on_one_folder_is_refused(tmp_path):
+    """Two prepare runs on one --out would clean each other's temporary folders: the second is refused."""
+    import fcntl
+
+    out = tmp_path / "out"
+    out.mkdir()
+    with open(out / LOCK_NAME, "w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        held.write("4242\n")
+        held.flush()
+        with pytest.raises(InputError, match=r"in use by another equivreg prepare \(pid 4242\)"):
+            prepare("procedural:2", out, CFG, workers=1, progress=False)

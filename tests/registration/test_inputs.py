@@ -29,26 +29,44 @@ def test_n_by_6_arrays_bring_their_normals_to_verification(monkeypatch):
     assert as_cloud(np.c_[P, np.zeros_like(P)], "zero normals").normals is None  # unusable: estimated instead
 
 
-@pytest.mark.parametrize("kind", ["trimesh-mesh", "trimesh-cloud", "o3d-tensor", "o3d-legacy", "o3d-mesh"])
-def test_library_objects_are_clouds(kind):
+MESHES = ("trimesh-mesh", "trimesh-scene", "o3d-mesh", "o3d-tensor-mesh")
+
+
+@pytest.mark.parametrize("kind", ["trimesh-cloud", "o3d-tensor", "o3d-legacy", *MESHES])
+def test_library_objects_are_clouds(kind, tmp_path):
     mesh = procedural_mesh("blob", seed=3)
     pts = np.asarray(trimesh.sample.sample_surface(mesh, 600, seed=0)[0])
+    legacy_mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(mesh.vertices)),
+                                            o3d.utility.Vector3iVector(np.asarray(mesh.faces)))
     obj = {
         "trimesh-mesh": lambda: mesh,
+        "trimesh-scene": lambda: trimesh.Scene(mesh),
         "trimesh-cloud": lambda: trimesh.PointCloud(pts),
         "o3d-tensor": lambda: o3d.t.geometry.PointCloud(o3d.core.Tensor(pts)),
         "o3d-legacy": lambda: o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)),
-        "o3d-mesh": lambda: o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(mesh.vertices)),
-                                                      o3d.utility.Vector3iVector(np.asarray(mesh.faces))),
+        "o3d-mesh": lambda: legacy_mesh,
+        "o3d-tensor-mesh": lambda: o3d.t.geometry.TriangleMesh.from_legacy(legacy_mesh),
     }[kind]()
-    cloud = as_cloud(obj, kind)
-    assert cloud.points.shape[1] == 3 and np.isfinite(cloud.points).all()
-    if kind in ("trimesh-mesh", "o3d-mesh"):  # sampled on the surface, with the faces' normals
-        assert len(cloud.points) == 10_000 and cloud.normals is not None
+    cloud = as_cloud(obj, kind, seed=5)
+    assert cloud.points.shape[1] == 3 and np.isfinite(cloud.points).all() and cloud.normals is None
+    if kind in MESHES:  # sampled on the surface exactly as the same mesh in a file
+        mesh.export(tmp_path / "m.off")
+        assert np.allclose(cloud.points, as_cloud(str(tmp_path / "m.off"), "file", seed=5).points)
     else:
         assert np.allclose(cloud.points, pts)
     res = register(obj, obj, model=TINY)
     assert res.angle_deg < 1e-6  # the same object is read once: the identity
+
+
+def test_broken_library_meshes_are_input_errors():
+    mesh = procedural_mesh("blob", seed=3)
+    faces = np.asarray(mesh.faces).copy()
+    faces[0, 0] = 10 * len(mesh.vertices)  # a face naming a missing vertex
+    broken = trimesh.Trimesh(np.asarray(mesh.vertices), faces, process=False, validate=False)
+    with pytest.raises(InputError, match="refers to vertex"):
+        as_cloud(broken, "broken")
+    with pytest.raises(InputError, match="no geometry"):
+        as_cloud(trimesh.Scene(), "empty scene")
 
 
 def test_options_are_validated_once_and_shared():

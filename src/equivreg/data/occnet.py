@@ -156,10 +156,13 @@ def _rename_into_place(tmp: Path, folder: Path) -> None:
     try:
         os.replace(tmp, folder)
     except BaseException:
-        os.replace(old / folder.name, folder)  # keep the old version
-        raise
-    finally:
+        try:
+            os.replace(old / folder.name, folder)  # keep the old version
+        except OSError:  # something took its place meanwhile: keep the old version where it is, and say so
+            raise OSError(f"{folder} could not be replaced; its previous version is kept in {old}") from None
         shutil.rmtree(old)
+        raise
+    shutil.rmtree(old)  # only once the new version is in place
 
 
 def remove_interrupted_writes(parent: str | os.PathLike[str]) -> None:

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from .._files import atomic_write, atomic_write_text
+from .._files import atomic_write, folder_lock, atomic_write_text
 from ..errors import InputError
 from .occnet import (
     ShapeRecord,
@@ -181,7 +181,8 @@ def prepare(
     """Convert ``source`` (see :func:`~equivreg.data.sources.discover`) into OccNet folders under ``out``.
 
     ``split`` keeps one split of sources that have them (ModelNet); ``limit`` takes that many shapes
-    evenly spread over the source. Resumable: complete shape folders are skipped (a folder with other settings in its
+    evenly spread over the source. ``out/.lock`` keeps a second ``prepare`` out of the folder while this
+    one runs. Resumable: complete shape folders are skipped (a folder with other settings in its
     ``prepare_config.json`` is refused). Writes ``rejected.csv`` (name, reason) and the split lists
     ``train.lst`` / ``test.lst`` (OccNet's) for the shapes that have a split, each atomically.
 
@@ -200,22 +201,24 @@ def prepare(
         raise InputError(f"{out} exists and is not a folder; choose another --out")
     with _writing(out):
         out.mkdir(parents=True, exist_ok=True)
-        _claim(out, cfg, {s.split for s in shapes if s.split})
-        remove_interrupted_writes(out)
-    report = PrepareReport()
-    todo = _plan(shapes, out, report)
-    workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
-    with tqdm(total=len(todo), desc="prepare", unit="shape", disable=None if progress else True) as bar:
-        with contextlib.closing(_run(todo, str(out), cfg, workers)) as results:
-            for res in results:
-                _record(report, res)
-                bar.update()
-    with _writing(out):
-        with atomic_write(out / "rejected.csv", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["name", "reason"])
-            w.writerows(report.rejected)
-        _write_split_lists(out)
+    with folder_lock(out, "equivreg prepare"):  # a second prepare would clean the first one's temporaries
+        with _writing(out):
+            _claim(out, cfg, {s.split for s in shapes if s.split})
+            remove_interrupted_writes(out)
+        report = PrepareReport()
+        todo = _plan(shapes, out, report)
+        workers = max(1, min(workers or os.cpu_count() or 1, len(todo) or 1))
+        with tqdm(total=len(todo), desc="prepare", unit="shape", disable=None if progress else True) as bar:
+            with contextlib.closing(_run(todo, str(out), cfg, workers)) as results:
+                for res in results:
+                    _record(report, res)
+                    bar.update()
+        with _writing(out):
+            with atomic_write(out / "rejected.csv", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(["name", "reason"])
+                w.writerows(report.rejected)
+            _write_split_lists(out)
     return report
 
 

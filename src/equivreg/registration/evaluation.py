@@ -23,8 +23,7 @@ class Evaluation(NamedTuple):
     inliers: int
 
 
-def evaluate(source: np.ndarray, target: np.ndarray, transformation: np.ndarray, threshold: float | None = None, *,
-             target_tree: cKDTree | None = None) -> Evaluation:
+def evaluate(source: np.ndarray, target: np.ndarray, transformation: np.ndarray, threshold: float | None = None) -> Evaluation:
     """Score ``target ≈ T · source`` (``transformation`` ``[4, 4]``) as Open3D's ``evaluate_registration``:
     a source point is an inlier when its nearest target point lies within ``threshold`` (default:
     :data:`~equivreg.registration.defaults.INLIER_THRESHOLD` point spacings of the target).
@@ -43,8 +42,7 @@ def evaluate(source: np.ndarray, target: np.ndarray, transformation: np.ndarray,
         raise InputError(f"transformation must be [4, 4], got {list(T.shape)}")
     if threshold is None:
         threshold = defaults.INLIER_THRESHOLD * point_spacing(target)
-    tree = target_tree if target_tree is not None else cKDTree(target)
-    dist, _ = tree.query(source @ T[:3, :3].T + T[:3, 3], distance_upper_bound=threshold)
+    dist, _ = cKDTree(target).query(source @ T[:3, :3].T + T[:3, 3], distance_upper_bound=threshold)
     inlier = np.isfinite(dist)
     count = int(inlier.sum())
     rmse = float(np.sqrt(np.mean(dist[inlier] ** 2))) if count else 0.0

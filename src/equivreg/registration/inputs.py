@@ -12,14 +12,15 @@ from tqdm import tqdm
 
 from ..errors import InputError
 from ..geometry import check_cloud_rank
-from ..io import DEFAULT_MESH_SAMPLES, read_points
+from ..io import read_points, sample_mesh
 from . import defaults
 
 __all__ = ["CloudLike", "Cloud", "as_cloud", "as_points", "describe", "read_inputs"]
 
 #: Anything ``register`` accepts as a cloud: a path; an ``[N, 3]`` array or tensor (``[N, 6]``: with
-#: normals); an Open3D ``PointCloud`` (legacy or tensor) or ``TriangleMesh``; a trimesh ``Trimesh`` or
-#: ``PointCloud``. Meshes are sampled on their surface (``DEFAULT_MESH_SAMPLES`` points, seeded).
+#: normals, which verification then uses); an Open3D ``PointCloud`` (legacy or tensor; its normals
+#: used when it has them) or ``TriangleMesh``; a trimesh ``Trimesh``, ``Scene`` or ``PointCloud``.
+#: Meshes are sampled on their surface exactly as mesh files are (``DEFAULT_MESH_SAMPLES`` points, seeded).
 CloudLike = Union[str, "os.PathLike[str]", np.ndarray, torch.Tensor, Any]
 
 
@@ -35,29 +36,26 @@ def describe(cloud: CloudLike, default: str) -> str:
     return os.fspath(cloud) if isinstance(cloud, (str, os.PathLike)) else default
 
 
-def _sample_surface(vertices: np.ndarray, faces: np.ndarray, name: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    import trimesh
-
-    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces), process=False)
-    if len(mesh.faces) == 0 or float(mesh.area) <= 0.0:
-        raise InputError(f"{name}: the mesh has no surface (no faces or zero area)")
-    pts, face = trimesh.sample.sample_surface(mesh, DEFAULT_MESH_SAMPLES, seed=seed)
-    return np.asarray(pts, dtype=np.float64), np.asarray(mesh.face_normals[face], dtype=np.float64)
-
-
 def _from_library(cloud: Any, name: str, seed: int) -> np.ndarray | tuple[np.ndarray, np.ndarray] | None:
-    """Points (or points and normals) of an Open3D or trimesh object; ``None`` for anything else."""
+    """Points of an Open3D or trimesh object (meshes sampled on their surface as mesh files are; an
+    Open3D cloud's normals too, when it has them); ``None`` for anything else."""
     module = type(cloud).__module__
     if module.startswith("trimesh"):
-        faces = getattr(cloud, "faces", None)
-        if faces is not None and len(faces):
-            return _sample_surface(cloud.vertices, faces, name, seed)
-        return np.asarray(cloud.vertices, dtype=np.float64)
+        import trimesh
+
+        if isinstance(cloud, trimesh.Scene):
+            if not cloud.geometry:
+                raise InputError(f"{name}: the scene holds no geometry")
+            cloud = cloud.to_mesh() if hasattr(cloud, "to_mesh") else cloud.dump(concatenate=True)
+        faces, vertices = getattr(cloud, "faces", None), getattr(cloud, "vertices", None)
+        if vertices is None:
+            raise InputError(f"{name}: a {type(cloud).__name__} holds no points")
+        return sample_mesh(vertices, faces, name, seed=seed) if faces is not None and len(faces) else np.asarray(vertices, dtype=np.float64)
     if module.startswith("open3d"):
-        if hasattr(cloud, "point") and hasattr(cloud, "to_legacy"):  # open3d.t.geometry.PointCloud
+        if hasattr(cloud, "to_legacy"):  # open3d.t.geometry: PointCloud, TriangleMesh
             cloud = cloud.to_legacy()
         if hasattr(cloud, "triangles") and len(cloud.triangles):
-            return _sample_surface(np.asarray(cloud.vertices), np.asarray(cloud.triangles), name, seed)
+            return sample_mesh(np.asarray(cloud.vertices), np.asarray(cloud.triangles), name, seed=seed)
         if hasattr(cloud, "points"):
             pts = np.asarray(cloud.points, dtype=np.float64)
             return (pts, np.asarray(cloud.normals, dtype=np.float64)) if cloud.has_normals() else pts

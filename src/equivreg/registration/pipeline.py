@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -29,7 +30,7 @@ from .verification import verify
 __all__ = ["register", "register_many"]
 
 
-def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivRegModel | str | None = None,
+def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivRegModel | str | os.PathLike[str] | None = None,
                   options: RegistrationOptions | None = None, names: Sequence[tuple[str, str]] | None = None,
                   progress: bool = False, **overrides: Any) -> list[RegistrationResult]:
     """Register many ``(source, target)`` pairs, encoding clouds in batches; results in input order.

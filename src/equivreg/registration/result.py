@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,14 +61,18 @@ class RegistrationResult:
         translation: ``[3]``: from the refinement of the kept pose, or the centroids' offset after
             rotation (``refine="none"``; exact for fully overlapping clouds).
         fitness: Open3D's: the fraction of source points with a target point within ``inlier_threshold``
-            after the transform (1 for full overlap; low means little overlap, or a wrong result).
+            after the transform (1 for full overlap; low means little overlap, or a wrong result),
+            measured on the points the poses were compared on (each cloud at up to ``points``
+            points): :func:`~equivreg.registration.evaluate` on the full clouds gives it for every point.
         inlier_rmse: RMS distance of those inliers (input units).
-        inlier_threshold: the distance used (``INLIER_THRESHOLD`` target point spacings).
+        inlier_threshold: the distance used (``INLIER_THRESHOLD`` point spacings of those target points).
         singular_values: ``[3]`` singular values of the feature cross-covariance, descending.
         feature_conditioning: ``(s₂ + s₃) / (2 s₁)`` of the features, in ``[0, 1]``: near 0 when they are
             (close to) rank 1 and the *feature* rotation is ill-determined. Not a confidence in the result.
         residual: ``‖Q_t − Q_s Rᵀ‖ / ‖Q_t‖`` for the returned ``R``: how well the two feature sets agree.
         seconds: wall time per pair (for a batch: the batch's time divided by its pairs).
+        diagnostics: how the result was reached (:class:`Diagnostics`).
+        source, target: the clouds' labels (their paths, or the ``names`` given).
     """
 
     rotation: np.ndarray
@@ -89,6 +94,20 @@ class RegistrationResult:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = self.rotation, self.translation
         return T
+
+    @property
+    def transform(self) -> np.ndarray:
+        """Deprecated name of :attr:`transformation` (before 0.2)."""
+        warnings.warn("RegistrationResult.transform is now .transformation", DeprecationWarning, stacklevel=2)
+        return self.transformation
+
+    @property
+    def confidence(self) -> float:
+        """Deprecated: it measured the features' conditioning, not the result (:attr:`feature_conditioning`);
+        whether to trust a result: :attr:`reliable`."""
+        warnings.warn("RegistrationResult.confidence is now .feature_conditioning (what it measured); "
+                      "whether to trust a result: .reliable", DeprecationWarning, stacklevel=2)
+        return self.feature_conditioning
 
     @property
     def ambiguous(self) -> bool:

@@ -16,7 +16,7 @@ __all__ = ["verify"]
 
 def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, steps: int = defaults.POLISH_STEPS,
            max_points: int = defaults.SCORE_POINTS, refine: Refiner | None = None, widen: np.ndarray | None = None,
-           normals: tuple[np.ndarray | None, np.ndarray | None] = (None, None)) -> Verified:
+           normals: tuple[np.ndarray | None, np.ndarray | None] | None = None) -> Verified:
     """Check the hypotheses ``rotations`` ``[K, 3, 3]`` (centroids aligned) on two clouds and keep the best.
 
     With ``steps > 0`` every hypothesis is first refined by :func:`~equivreg.registration.refine.polish`
@@ -29,7 +29,7 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     target's point spacings (every hypothesis missed, as on a partial scan); :attr:`Verified.widened`
     says whether they were, and :attr:`Verified.hypothesis` counts them after ``rotations``. Clouds
     larger than ``max_points`` are used at every ``⌈N / max_points⌉``-th point. ``normals``: of each
-    cloud, ``[N, 3]`` unit vectors where the input had them (else estimated).
+    cloud, ``[N, 3]`` unit vectors where the input had them (``None``: estimated).
 
     >>> rng = np.random.default_rng(0); src = rng.normal(size=(300, 3)) * [3, 2, 1]
     >>> R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
@@ -53,7 +53,7 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         translations = target.mean(axis=0) - np.einsum("kij,j->ki", rotations, source.mean(axis=0))
         return rank(src, tgt, rotations, translations, max_points=max_points)
     scored_normals = tuple(estimate_normals(pts) if n is None else strided(n, len(full), max_points)
-                           for pts, n, full in zip((src, tgt), normals, (source, target)))
+                           for pts, n, full in zip((src, tgt), normals or (None, None), (source, target)))
 
     def prepared(rots: np.ndarray, first: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The polished (and refined) poses of ``rots`` ``[k, 3, 3]``, ``[k, 3]``, and the input each came from."""

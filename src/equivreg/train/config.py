@@ -313,7 +313,10 @@ def _yaml_load(text: str) -> Any:  # noqa: ANN401
     """``yaml.safe_load``, reading ``1e-4`` as a number as TOML and YAML 1.2 do (PyYAML's YAML 1.1 wants ``1.0e-4``)."""
     import re
 
-    import yaml
+    try:
+        import yaml
+    except ImportError:
+        raise InputError("YAML configs need pyyaml: pip install 'equivreg[train]' (or write the config as TOML)") from None
 
     class Loader(yaml.SafeLoader):
         pass
@@ -336,6 +339,8 @@ def _read(path: Path) -> dict[Any, Any]:
             raw = _yaml_load(text) or {}
         else:
             raw = tomllib.loads(text)
+    except InputError:
+        raise
     except Exception as exc:  # tomllib.TOMLDecodeError, yaml.YAMLError
         problem, mark = getattr(exc, "problem", None), getattr(exc, "problem_mark", None)  # YAML's parts
         reason = f"{problem} at line {mark.line + 1}" if problem and mark else (str(exc).splitlines() or [type(exc).__name__])[0]

@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
-import fcntl
 import math
 import os
 import time
@@ -30,7 +29,7 @@ import torch.distributed as dist
 from torch import nn
 from tqdm import tqdm
 
-from .._files import atomic_write
+from .._files import atomic_write, folder_lock
 from ..data.datasets import ConcatShapes, ShapeDataset, ShapeSubset, open_dataset
 from ..data.scans import SEVEN_SCENES_TEST_FROM
 from ..data.loaders import EpochBatches, OccupancySamples, PairSamples, RandomCounts, ScanPairSamples
@@ -47,8 +46,6 @@ METRIC_FIELDS = [
     "step", "stage", "loss", "occupancy_loss", "registration_loss", "consistency_loss", "conditioning_loss", "rotation_error_deg", "sv2_over_sv1", "sv3_over_sv1",
     "lr", "seconds_per_step", "val_iou", "val_rotation_error_deg",
 ]
-#: The file in ``run_dir`` that one ``train`` at a time holds a ``flock`` on (the holder's pid inside).
-LOCK_NAME = ".lock"
 
 
 class _Step(nn.Module):
@@ -282,11 +279,11 @@ class Trainer:
             with open(path, newline="") as f:
                 rows = [r for r in csv.DictReader(f) if (r.get("step") or "").isdigit() and int(r["step"]) <= self.step]
         with atomic_write(path, newline="") as out:
-            rewrite = csv.DictWriter(out, fieldnames=METRIC_FIELDS)
+            rewrite = csv.DictWriter(out, fieldnames=METRIC_FIELDS, extrasaction="ignore")
             rewrite.writeheader()
             rewrite.writerows(rows)
         f = open(path, "a", newline="")  # one line per step from here: appends
-        return f, csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+        return f, csv.DictWriter(f, fieldnames=METRIC_FIELDS, extrasaction="ignore")
 
     def _tensorboard(self):
         try:
@@ -333,7 +330,7 @@ class Trainer:
         except OSError as exc:  # a file in the way, no permission
             why = "it is a file" if self.run_dir.is_file() else exc.strerror
             raise InputError(f"{self.run_dir}: cannot use it as the run folder ({why})") from None
-        with _lock(self.run_dir) if self.rank == 0 else contextlib.nullcontext():
+        with folder_lock(self.run_dir, "equivreg train") if self.rank == 0 else contextlib.nullcontext():
             self._resume()
             return self._train()
 
@@ -418,30 +415,6 @@ class Trainer:
             self._save("best.pt")
             self._save("last.pt")  # so that a resumed run knows this best
         return result
-
-
-@contextlib.contextmanager
-def _lock(run_dir: Path) -> Iterator[None]:
-    """Hold an exclusive ``flock`` on ``run_dir/.lock`` while the block runs (the OS drops it if we die).
-
-    :class:`InputError` names the holder's pid if another process has it.
-    """
-    path = run_dir / LOCK_NAME
-    try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot lock the run folder ({exc.strerror})") from None
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            pid = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
-            raise InputError(f"{run_dir} is in use by another equivreg train (pid {pid})") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        yield
-    finally:
-        os.close(fd)  # releases the lock
 
 
 def train(cfg: TrainConfig, *, progress: bool = True) -> dict[str, Any]:
