@@ -21,9 +21,11 @@ import numpy as np
 from . import __version__
 from .errors import EquivregError, InputError, UntrainedModelWarning
 from ._files import atomic_write_text
+from .registration import defaults
 from .io import check_readable
 
 # torch and the models load only when a command needs them: `--help` and `--version` stay instant.
+SEARCH_SET = 16 * defaults.SEARCH_BASES  # the search's rotations: each base in 16 sign variants
 WEIGHTS_HELP = ("weights to use: 'default', a shipped name, 'init:PRESET' (the seeded untrained encoder of a preset: "
                 "a baseline), or a checkpoint path; `equivreg weights` lists the names")
 
@@ -67,9 +69,9 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--points",
         type=_int_at_least(0),
-        default=1024,
+        default=defaults.POINTS,
         metavar="N",
-        help="subsample clouds with more points to N (default 1024, as the paper); 0 uses every point "
+        help=f"subsample clouds with more points to N (default {defaults.POINTS}, as the paper); 0 uses every point "
         "(up to equivreg.registration.defaults.MAX_ENCODED_POINTS)",
     )
     p.add_argument(
@@ -89,10 +91,10 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
                    "one density on both sides (default: on)")
     p.add_argument("--align", choices=("verify", "features", "axes", "search"), default="verify",
                    help="verify (default): the feature rotation and the principal-axes rotations, the one that fits "
-                   "best wins (see --refine), and when even its fit is poor (partial scans) the search set too; search: those and 128 more spread over all rotations, for partial "
-                   "scans of scenes (3-5x slower; verify searches too where its fit is poor); features: the paper's closed form (Kabsch on the learned "
+                   f"best wins (see --refine), and when even its fit is poor (partial scans) the search set too; search: those and {SEARCH_SET} more spread over all rotations, for partial "
+                   "scans of scenes (slower; verify searches too where its fit is poor); features: the paper's closed form (Kabsch on the learned "
                    "features); axes: principal axes with signs chosen by the features (features where two variances of a cloud "
-                   "are within 2%%)")
+                   f"are within {defaults.MIN_GAP:.0%}%)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -118,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
         "of the target after the transform, as Open3D's), inlier_rmse, feature_conditioning (of the learned features; not a "
         "confidence), residual, singular_values, seconds, points, hypothesis (features, axes or search: "
         "which rotation --align kept), fit (its trimmed mean point-to-plane distance, input units; nearest-neighbour "
-        "distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least 10 deg "
+        f"distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least {defaults.DISTINCT_DEG:g} deg "
         "away, or null: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (the runner-up fits "
         "nearly as well: a warning goes to stderr), reliable (not ambiguous, enough fitness, a tight inlier RMSE: "
         "equivreg.registration.defaults; else a warning), searched (whether the search set was among the hypotheses).\n"
@@ -195,7 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--methods", help="comma-separated (default: every method below but the ablation's; equivreg(search) only on the scan suites and speed): equivreg, equivreg+icp, equivreg(verify), equivreg(features), "
                        "equivreg(axes), icp, icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, pca. equivreg is register's default "
                        "(feature and principal-axes hypotheses, polished and verified), equivreg+icp those refined by ICP on every point, "
-                       "equivreg(search) with 128 more hypotheses spread over all rotations (default on the scan suites and speed); "
+                       f"equivreg(search) with {SEARCH_SET} more hypotheses spread over all rotations (default on the scan suites and speed); "
                        "unrefined closed forms: equivreg(verify) the same hypotheses, equivreg(features) the paper's method alone, "
                        "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; "
                        "equivreg@WEIGHTS runs with other weights (e.g. equivreg@tiny-7scenes)")
@@ -222,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--weights", default="default", metavar="NAME|PATH", help=WEIGHTS_HELP)
     demo.add_argument("--trials", type=_int_at_least(1), default=2, help="random rotations per shape and column (default 2)")
-    demo.add_argument("--points", type=_int_at_least(32), default=1024, help="points per cloud (default 1024)")
+    demo.add_argument("--points", type=_int_at_least(32), default=defaults.POINTS, help=f"points per cloud (default {defaults.POINTS})")
     demo.add_argument("--seed", type=SEED, default=0)
     demo.add_argument("--conditions", help="comma-separated: copy, noise, resample (default: copy for untrained "
                       "models, all three for trained ones)")

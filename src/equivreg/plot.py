@@ -22,10 +22,6 @@ DRAWN_POINTS = 4000
 _VIEWS = (("top (x, y)", 0, 1), ("front (x, z)", 0, 2), ("side (y, z)", 1, 2))
 
 
-def _strided(points: np.ndarray) -> np.ndarray:
-    return points[:: max(1, -(-len(points) // DRAWN_POINTS))]
-
-
 def plot_registration(source: np.ndarray, target: np.ndarray, result: RegistrationResult,
                       path: str | os.PathLike[str], *, title: str | None = None) -> None:
     """Write a PNG of ``source`` and ``target`` ``[N, 3]`` before (top row) and after ``result`` (bottom
@@ -43,7 +39,9 @@ def plot_registration(source: np.ndarray, target: np.ndarray, result: Registrati
         raise InputError("pictures need matplotlib: pip install 'equivreg[plot]'") from None
     if not os.path.isdir(os.path.dirname(os.path.abspath(path))):
         raise InputError(f"{path}: folder {os.path.dirname(os.path.abspath(path))} does not exist")
-    src, tgt, moved = _strided(np.asarray(source)), _strided(np.asarray(target)), _strided(result.apply(source))
+    from .registration.scoring import strided
+
+    src, tgt, moved = (strided(np.asarray(p), len(p), DRAWN_POINTS) for p in (source, target, result.apply(source)))
     fig, axes = plt.subplots(2, 3, figsize=(12, 8.2))
     for row, (label, shown) in enumerate((("before", src), ("after", moved))):
         for col, (view, i, j) in enumerate(_VIEWS):

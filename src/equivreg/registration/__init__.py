@@ -19,16 +19,22 @@ Each stage is usable alone, e.g. ``verify(source, target, rotations)`` on poses 
 or ``evaluate(source, target, result.transformation)`` on any transform.
 """
 
-from . import defaults
-from .evaluation import Evaluation, evaluate
-from .hypotheses import Hypotheses, feature_signed_axes, frame_rotations, pair_hypotheses, search_rotations
-from .inputs import Cloud, CloudLike, as_cloud, as_points
-from .options import Align, Precision, Refine, RegistrationOptions, Sampling
-from .pipeline import register, register_many
-from .refine import icp, polish, refine_icp
-from .result import Diagnostics, RegistrationResult, RunnerUp
-from .scoring import Verified, alignment_score, rank, select
-from .verification import verify
+from . import defaults  # plain constants: importing them loads neither torch nor the stages
+
+# The stages load on first use (PEP 562), so that the CLI can read ``defaults`` for its help text
+# without importing torch.
+_LAZY = {
+    "Evaluation": ".evaluation", "evaluate": ".evaluation",
+    "Hypotheses": ".hypotheses", "feature_signed_axes": ".hypotheses", "frame_rotations": ".hypotheses",
+    "pair_hypotheses": ".hypotheses", "search_rotations": ".hypotheses",
+    "Cloud": ".inputs", "CloudLike": ".inputs", "as_cloud": ".inputs", "as_points": ".inputs",
+    "Align": ".options", "Precision": ".options", "Refine": ".options", "RegistrationOptions": ".options", "Sampling": ".options",
+    "register": ".pipeline", "register_many": ".pipeline",
+    "icp": ".refine", "polish": ".refine", "refine_icp": ".refine",
+    "Diagnostics": ".result", "RegistrationResult": ".result", "RunnerUp": ".result",
+    "Verified": ".scoring", "alignment_score": ".scoring", "rank": ".scoring", "select": ".scoring",
+    "verify": ".verification",
+}
 
 __all__ = [
     "Align", "Cloud", "CloudLike", "Diagnostics", "Evaluation", "Hypotheses", "Precision", "Refine", "RegistrationOptions",
@@ -36,3 +42,17 @@ __all__ = [
     "evaluate", "feature_signed_axes", "frame_rotations", "icp", "polish", "pair_hypotheses", "rank", "refine_icp", "register",
     "register_many", "search_rotations", "select", "verify",
 ]
+
+
+def __getattr__(name: str):  # noqa: ANN202
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'equivreg.registration' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

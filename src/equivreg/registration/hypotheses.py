@@ -144,7 +144,7 @@ def pair_hypotheses(align: Align, feature_rotation: np.ndarray, q_source: np.nda
         return Hypotheses(np.stack(rotations), names, None)
     frame = list(frame_rotations(vals_s, axes_s, vals_t, axes_t))
     rotations, names = rotations + frame, names + ["axes"] * len(frame)
-    spread = search_rotations(axes_s, axes_t)
     if align is Align.SEARCH:
+        spread = search_rotations(axes_s, axes_t)
         return Hypotheses(np.stack(rotations + list(spread)), names + ["search"] * len(spread), None)
-    return Hypotheses(np.stack(rotations), names, spread if polished else None)
+    return Hypotheses(np.stack(rotations), names, search_rotations(axes_s, axes_t) if polished else None)

@@ -22,7 +22,7 @@ from .evaluation import evaluate
 from .hypotheses import Hypotheses, pair_hypotheses
 from .inputs import CloudLike, read_inputs
 from .options import Align, Precision, RegistrationOptions, Refine
-from .refine import refine_icp
+from .refine import poses, refine_icp
 from .result import Diagnostics, RegistrationResult, RunnerUp
 from .scoring import Verified
 from .verification import verify
@@ -102,9 +102,7 @@ def _result(i: int, found: Hypotheses, verified: Verified, sampled: Sampled, inp
                               refine=options.refine, hypothesis=names[verified.hypothesis], fit=verified.scores[verified.best],
                               searched="search" in names, runner_up=None if runner is None else RunnerUp(*runner),
                               global_rotation=before[0], global_translation=before[1])
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t
-    fit = evaluate(sampled.verified_on[a].points, sampled.verified_on[b].points, T)
+    fit = evaluate(sampled.verified_on[a].points, sampled.verified_on[b].points, poses(R[None], t[None])[0])
     s = alignment.singular_values[i].numpy()
     resid = float((q_tgt[i] - q_src[i] @ torch.from_numpy(R).T).norm() / q_tgt[i].norm().clamp_min(1e-300))
     return RegistrationResult(rotation=R, translation=t, fitness=fit.fitness, inlier_rmse=fit.inlier_rmse,

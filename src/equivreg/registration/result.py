@@ -12,6 +12,7 @@ import torch
 from ..geometry import matrix_to_quaternion
 from . import defaults
 from .options import Align, Refine
+from .refine import poses
 
 __all__ = ["RunnerUp", "Diagnostics", "RegistrationResult"]
 
@@ -91,9 +92,7 @@ class RegistrationResult:
     @property
     def transformation(self) -> np.ndarray:
         """``[4, 4]`` homogeneous transform mapping source to target (Open3D's name)."""
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = self.rotation, self.translation
-        return T
+        return poses(self.rotation[None], self.translation[None])[0]
 
     @property
     def transform(self) -> np.ndarray:
