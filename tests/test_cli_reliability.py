@@ -187,4 +187,4 @@ def test_unwritable_outputs_are_one_line_errors(tmp_path, capsys):
     assert code == 2 and "names a folder" in one_error_line(err)
     code, _, err = run(capsys, "benchmark", "modelnet-noise", "--limit", "1", "--angles", "0", "--methods", "pca",
                        "--json", str(tmp_path / "missing" / "r.json"))
-    assert code == 2 and "r.json" in one_error_line(err)
+    assert code == 2 and "r.json" in one_error_line(err) and "does not exist" in err  # at once, before any pair

@@ -489,6 +489,9 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
 
     if args.suite == "all" or args.plot:
         _need("matplotlib", "bench", "benchmark plots")
+    for option, value in (("--json", args.json), ("--plot", args.plot)):  # before the work, not after it
+        if value and not Path(value).resolve().parent.is_dir():
+            raise InputError(f"{value}: {option}'s folder {Path(value).resolve().parent} does not exist")
     methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else None
     try:
         angles = tuple(float(a) for a in args.angles.split(","))
