@@ -1,28 +1,20 @@
 """Data: procedural shapes, shape sources and datasets, the OccNet format, ``prepare``, real scans,
 the virtual scanner, perturbations and training loaders."""
 
-from .datasets import ModelNetResampledDataset, OccNetDataset, ShapeDataset, SourceDataset, open_dataset
-from .loaders import OccupancySamples, PairSamples, RandomCounts, make_loader
-from .occnet import ShapeRecord, read_occnet_shape, write_occnet_shape
-from .perturb import (
-    CONDITIONS,
-    RegistrationPair,
-    adjacent_frames_pair,
-    aligned_pair,
-    compose,
-    make_pair,
-    noise,
-    outliers,
-    plane_crop,
-    subsample,
-    virtual_view_pair,
-)
-from .prepare import PrepareConfig, PrepareReport, prepare
-from ..cloud import farthest_point_sample, normalize_cloud, random_sample
-from .scanner import VirtualScanner, view_pair, viewpoints
-from .scans import FragmentPair, FramePair, SevenScenesSequence, ThreeDMatchScene
-from .shapes import SHAPE_FAMILIES, ProceduralShape, procedural_mesh, procedural_points, procedural_shape
-from .sources import RawShape, discover
+# Loaded on first use (PEP 562): a prepare worker or a reader of one module does not import torch
+# through the loaders.
+_LAZY = {
+    **dict.fromkeys(['ModelNetResampledDataset', 'OccNetDataset', 'ShapeDataset', 'SourceDataset', 'open_dataset'], ".datasets"),
+    **dict.fromkeys(['OccupancySamples', 'PairSamples', 'RandomCounts', 'make_loader'], ".loaders"),
+    **dict.fromkeys(['ShapeRecord', 'read_occnet_shape', 'write_occnet_shape'], ".occnet"),
+    **dict.fromkeys(['CONDITIONS', 'RegistrationPair', 'adjacent_frames_pair', 'aligned_pair', 'compose', 'make_pair', 'noise', 'outliers', 'plane_crop', 'subsample', 'virtual_view_pair'], ".perturb"),
+    **dict.fromkeys(['PrepareConfig', 'PrepareReport', 'prepare'], ".prepare"),
+    **dict.fromkeys(['farthest_point_sample', 'normalize_cloud', 'random_sample'], "..cloud"),
+    **dict.fromkeys(['VirtualScanner', 'view_pair', 'viewpoints'], ".scanner"),
+    **dict.fromkeys(['FragmentPair', 'FramePair', 'SevenScenesSequence', 'ThreeDMatchScene'], ".scans"),
+    **dict.fromkeys(['SHAPE_FAMILIES', 'ProceduralShape', 'procedural_mesh', 'procedural_points', 'procedural_shape'], ".shapes"),
+    **dict.fromkeys(['RawShape', 'discover'], ".sources"),
+}
 
 __all__ = [
     "CONDITIONS",
@@ -69,3 +61,17 @@ __all__ = [
     "virtual_view_pair",
     "write_occnet_shape",
 ]
+
+
+def __getattr__(name: str):  # noqa: ANN202
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'equivreg.data' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
