@@ -9,8 +9,8 @@ from __future__ import annotations
 
 __all__ = [
     "POINTS", "BATCH_SIZE", "MAX_ENCODED_POINTS", "MAX_COORDINATE", "MIN_GAP", "SPIN_GAP", "SPINS", "SEARCH_BASES",
-    "SEARCH_FIT", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO",
-    "AMBIGUOUS_RATIO", "ICP_THRESHOLD", "ICP_MAX_ITERATIONS", "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE",
+    "SEARCH_POOL", "SEARCH_FIT", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO",
+    "AMBIGUOUS_RATIO", "FIT_FLOOR", "ICP_THRESHOLD", "ICP_MAX_ITERATIONS", "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE",
 ]
 
 # --- the encoder's input -------------------------------------------------------------------------
@@ -30,8 +30,10 @@ MIN_GAP = 0.02
 SPIN_GAP = 0.2
 #: ... in this many equal steps (even, for equivariance), each also flipped.
 SPINS = 12
-#: The global search: base rotations, each in 16 sign variants (128 hypotheses).
+#: The global search: base rotations, each in 16 sign variants (128 hypotheses), ...
 SEARCH_BASES = 8
+#: ... chosen farthest-first from this many seeded uniform rotations.
+SEARCH_POOL = 4000
 #: ``align="verify"`` adds the search when the kept polished fit exceeds this many target point spacings.
 SEARCH_FIT = 0.6
 
@@ -54,6 +56,9 @@ DISTINCT_DEG = 10.0
 TIE_RATIO = 0.97
 #: A runner-up fit ratio from which the kept pose is flagged ``ambiguous``.
 AMBIGUOUS_RATIO = 0.9
+#: Fits below this fraction of the target's RMS radius are equal (exact copies fit to ~1e-16 of it):
+#: they are tied, not ranked by rounding.
+FIT_FLOOR = 1e-9
 
 # --- ICP (``refine="icp"``) and evaluation ------------------------------------------------------
 #: ICP's correspondence distance, in target point spacings.

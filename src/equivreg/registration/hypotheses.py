@@ -82,7 +82,7 @@ def search_rotations(axes_source: np.ndarray, axes_target: np.ndarray, bases: in
     In frame coordinates: ``bases`` fixed rotations ``G``, each as ``D₁ G D₂`` for every pair of the
     four proper sign matrices ``D``; mapped as ``A_t D₁ G D₂ A_sᵀ``. Flipping the sign of two axes of
     either frame only permutes the set, so the set rotates with the clouds (equivariant) although each
-    axis' sign is arbitrary. The bases are chosen farthest-first from 4000 seeded uniform rotations,
+    axis' sign is arbitrary. The bases are chosen farthest-first from ``SEARCH_POOL`` seeded uniform rotations,
     so that the set covers all rotations evenly: for 8 bases every rotation lies within 46° of one
     (median 27°; 8 random bases left gaps of 75°), and polishing converges from there.
 
@@ -108,7 +108,7 @@ def _sign_orbits(g: np.ndarray) -> np.ndarray:
 @functools.cache
 def _search_frames(bases: int) -> np.ndarray:
     """The ``[16 · bases, 3, 3]`` frame-coordinate rotations of :func:`search_rotations` (bases farthest first)."""
-    pool = Rotation.random(4000, random_state=0).as_matrix()  # [P, 3, 3]
+    pool = Rotation.random(defaults.SEARCH_POOL, random_state=0).as_matrix()  # [P, 3, 3]
 
     def gap(g: np.ndarray) -> np.ndarray:  # [P]: angle (as 3 − trace) from each pool rotation to the orbits of g
         return 3.0 - np.einsum("pij,kij->pk", pool, _sign_orbits(g)).max(axis=1)

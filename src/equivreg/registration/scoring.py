@@ -117,8 +117,7 @@ def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translat
     point distances breaking ties within ``TIE_RATIO``), keep the best, find its runner-up."""
     rotations, translations = np.asarray(rotations, dtype=np.float64), np.asarray(translations, dtype=np.float64)
     best, scores = select(source, target, list(rotations), list(translations), max_points=max_points, normals=normals)
-    # fits of exact copies are ~1e-16 of the size: below this floor they are equal, not ranked by rounding
-    floor = 1e-9 * float(np.sqrt(((target - target.mean(axis=0)) ** 2).sum(axis=1).mean()))
+    floor = defaults.FIT_FLOOR * float(np.sqrt(((target - target.mean(axis=0)) ** 2).sum(axis=1).mean()))
     tied = [k for k, score in enumerate(scores) if score * defaults.TIE_RATIO <= scores[best] + floor]
     if normals is not None and len(tied) > 1:  # surfaces cannot tell these apart; the samples may
         _, point_scores = select(source, target, list(rotations[tied]), list(translations[tied]), max_points=max_points)
