@@ -188,7 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run a suite: modelnet-copies, modelnet-noise, modelnet-density, modelnet-resample, modelnet-partial "
         "(both clouds independent samples cropped by their own plane to 70 %%, clipped noise: the RPM-Net / GeoTransformer "
         "partial protocol) (ModelNet40 subset; --dataset modelnet10 for the ModelNet10 test split; --asymmetric drops "
-        "the symmetric classes), 7scenes-resample, 7scenes-partial, 3dmatch (with registration recall), "
+        "the symmetric classes), virtual-views (two virtual depth scans of a ModelNet10 mesh 30-90 deg apart), scan-to-model "
+        "(one scan against the whole surface), 7scenes-resample, 7scenes-partial (frame gaps 1, 10, 25, 45), 3dmatch (with "
+        "registration recall), "
         "ablation-neighbours (kNN vs ball), speed, or all (every suite; writes docs/results.md with the plots). "
         "Pairs follow the paper's protocol: random axis, angle uniform up to each column's maximum, plus a random "
         "translation. Data: $EQUIVREG_DATA or ../shared/data.",
@@ -202,7 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; "
                        "equivreg@WEIGHTS runs with other weights (e.g. equivreg@tiny-7scenes)")
     bench.add_argument("--angles", default="0,30,60,90,120,150,180", help="max initial angles (default 0,30,...,180)")
-    bench.add_argument("--limit", type=_int_at_least(1), help="shapes / frames / fragment pairs per suite (evenly spread; default all)")
+    bench.add_argument("--limit", type=_int_at_least(1), help="shapes / meshes / frames / fragment pairs per suite (7scenes-partial: frame pairs per gap; evenly spread; "
+                       "default all)")
     bench.add_argument("--weights", default="default", metavar="NAME|PATH", help=WEIGHTS_HELP)
     bench.add_argument("--dataset", default="modelnet40", choices=("modelnet40", "modelnet10"), help="for the modelnet suites")
     bench.add_argument("--asymmetric", action="store_true", help="modelnet suites: drop GeoTransformer's symmetric classes "

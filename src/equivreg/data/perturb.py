@@ -7,8 +7,9 @@ protocol (target = rotated source, angle uniform up to a maximum, random axis), 
 :data:`CONDITIONS` names the conditions: the paper's tables (rotated copy, noise σ = 0.01,
 densities 1024 vs 512, independent resampling) and two extra ones (RPM-Net's partial overlap,
 :func:`partial_pair`; outliers). The paper's own partial overlap is :func:`adjacent_frames_pair`
-(7-Scenes, supplement); :func:`virtual_view_pair` makes the same kind of pair from a mesh, and
-:func:`fragment_pair` from a ground-truth pair of 3DMatch fragments.
+(7-Scenes, supplement); :func:`virtual_view_pair` makes the same kind of pair from a mesh,
+:func:`scan_to_model_pair` one virtual scan against the whole mesh, and :func:`fragment_pair` a pair
+from a ground-truth pair of 3DMatch fragments.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ __all__ = [
     "aligned_pair",
     "fragment_pair",
     "virtual_view_pair",
+    "scan_to_model_pair",
     "adjacent_frames_pair",
     "CONDITIONS",
 ]
@@ -193,7 +195,9 @@ def aligned_pair(
 
     The supplement's partial-overlap protocol: align with ground truth, then rotate apart so that
     the clouds differ by a rotation only. Both are first turned by one common pose, uniform on
-    SO(3), so that nothing of the sensor's frame is left to recognise.
+    SO(3), so that nothing of the sensor's frame is left to recognise. ``meta["source_from_input"]``
+    is that move ``[4, 4]``: it maps the input frame into the source frame (e.g. a mesh, for a clean
+    surface of the source).
     """
     if n is not None:
         source, target = random_sample(source, n, rng), random_sample(target, n, rng)
@@ -203,24 +207,70 @@ def aligned_pair(
     src = (source - center) @ pose.T
     R = rotation_by_protocol(max_angle_deg, rng)
     tgt = (target - center) @ pose.T @ R.T
-    return RegistrationPair(src, tgt, R, np.zeros(3), condition)
+    frame = np.eye(4)
+    frame[:3, :3], frame[:3, 3] = pose, -pose @ center
+    return RegistrationPair(src, tgt, R, np.zeros(3), condition, {"source_from_input": frame})
+
+
+#: Virtual scans of a unit-size mesh: the camera 2.5 units from the mesh's centre (the whole unit cube
+#: in the scanner's 60° view) at 320 x 240 pixels, where every view of a ModelNet10 test mesh hit at
+#: least 1233 points (median 4847; 59 meshes, 3 random views each), more than the 1024 a pair keeps;
+#: at 160 x 120, 44 % of those views hit fewer.
+SCAN_RADIUS, SCAN_RESOLUTION = 2.5, (320, 240)
+#: A view with fewer hits has (nearly) missed the mesh.
+MIN_SCAN_POINTS = 32
+
+
+def _mesh_scans(
+    mesh, eyes: np.ndarray, center: np.ndarray, rng: np.random.Generator, resolution: tuple[int, int], noise_sigma: float,
+) -> list[np.ndarray]:
+    """World-frame virtual depth scans ``[M, 3]`` of ``mesh`` from ``eyes`` ``[K, 3]``, looking at ``center``."""
+    from .scanner import VirtualScanner
+
+    scanner = VirtualScanner(mesh, width=resolution[0], height=resolution[1])
+    views = [scanner.scan(eye, target=center, noise=noise_sigma, rng=rng) for eye in eyes]
+    if min(len(v) for v in views) < MIN_SCAN_POINTS:
+        raise InputError(f"a virtual view hit only {min(len(v) for v in views)} points: move the viewpoints closer")
+    return views
 
 
 def virtual_view_pair(
     mesh, rng: np.random.Generator, *, angle_deg: float = 60.0, max_angle_deg: float = 180.0, n: int = 1024,
-    radius: float = 2.5, resolution: tuple[int, int] = (160, 120), noise_sigma: float = 0.0,
+    radius: float = SCAN_RADIUS, resolution: tuple[int, int] = SCAN_RESOLUTION, noise_sigma: float = 0.0,
 ) -> RegistrationPair:
-    """Two virtual depth scans of ``mesh`` from viewpoints ``angle_deg`` apart: a partial-overlap pair."""
-    from .scanner import VirtualScanner, view_pair
+    """Two virtual depth scans of ``mesh`` from viewpoints ``angle_deg`` apart (source, target), by
+    :func:`aligned_pair`: a partial-overlap pair. ``meta``: ``view_angle_deg`` and ``source_from_input``
+    (the mesh's frame into the source's)."""
+    from .scanner import view_pair
 
-    scanner = VirtualScanner(mesh, width=resolution[0], height=resolution[1])
     center = np.asarray(mesh.bounds).mean(axis=0)
-    eyes = view_pair(radius, angle_deg, rng, center=center)
-    views = [scanner.scan(eye, target=center, noise=noise_sigma, rng=rng) for eye in eyes]
-    if min(len(v) for v in views) < 32:
-        raise InputError(f"a virtual view hit only {min(len(v) for v in views)} points: move the viewpoints closer")
+    views = _mesh_scans(mesh, view_pair(radius, angle_deg, rng, center=center), center, rng, resolution, noise_sigma)
     pair = aligned_pair(views[0], views[1], rng, max_angle_deg=max_angle_deg, n=n, condition="virtual-views")
-    return RegistrationPair(pair.source, pair.target, pair.rotation, pair.translation, pair.condition, {"view_angle_deg": angle_deg})
+    return RegistrationPair(pair.source, pair.target, pair.rotation, pair.translation, pair.condition,
+                            {**pair.meta, "view_angle_deg": angle_deg})
+
+
+def scan_to_model_pair(
+    mesh, rng: np.random.Generator, *, max_angle_deg: float = 180.0, n: int = 1024, radius: float = SCAN_RADIUS,
+    resolution: tuple[int, int] = SCAN_RESOLUTION, noise_sigma: float = 0.0,
+) -> RegistrationPair:
+    """One virtual depth scan of ``mesh`` from a uniformly random viewpoint (source) against ``n`` points
+    sampled uniformly on its whole surface (target), by :func:`aligned_pair`: frame-to-model alignment.
+    ``meta["source_from_input"]``: the mesh's frame into the source's.
+
+    >>> from equivreg.data.shapes import procedural_mesh
+    >>> pair = scan_to_model_pair(procedural_mesh("mug"), np.random.default_rng(0), n=256)
+    >>> pair.source.shape, pair.target.shape
+    ((256, 3), (256, 3))
+    """
+    import trimesh
+
+    from .scanner import viewpoints
+
+    center = np.asarray(mesh.bounds).mean(axis=0)
+    (scan,) = _mesh_scans(mesh, viewpoints(1, radius, rng, center=center), center, rng, resolution, noise_sigma)
+    model = np.asarray(trimesh.sample.sample_surface(mesh, n, seed=rng)[0])  # a plain array, not trimesh's TrackedArray
+    return aligned_pair(scan, model, rng, max_angle_deg=max_angle_deg, n=n, condition="scan-to-model")
 
 
 def fragment_pair(

@@ -11,10 +11,18 @@ equivreg's comes from its refinement, or is the centroids' offset unrefined). Su
   symmetric classes (:data:`SYMMETRIC_CLASSES`);
 * ``modelnet-partial``: RPM-Net's partial protocol (:func:`~equivreg.data.perturb.partial_pair`): two
   independent samples, each cropped by its own plane to 70 % and jittered;
-* ``7scenes-resample``: one 7-Scenes frame sampled twice (1024 random points each);
-* ``7scenes-partial``: adjacent frames aligned by their poses, then rotated apart (supplement);
-  both on the test frames only (:data:`~equivreg.data.scans.SEVEN_SCENES_TEST_FROM` on), which
-  stage-3 fine-tuning never sees;
+* ``virtual-views``: two virtual depth scans of a ModelNet10 test mesh (its voxel grid's
+  marching-cubes surface in the unit cube) from viewpoints 30–90° apart
+  (:func:`~equivreg.data.perturb.virtual_view_pair`); ``scan-to-model``: one virtual scan against
+  1024 points of the whole surface (:func:`~equivreg.data.perturb.scan_to_model_pair`); the
+  Chamfer metric's clean surface is the whole mesh's, in the source frame;
+* ``7scenes-resample``: one 7-Scenes frame sampled twice (1024 random points each), on the test
+  frames (:data:`~equivreg.data.scans.SEVEN_SCENES_TEST_FROM` on), which stage-3 fine-tuning never
+  sees;
+* ``7scenes-partial``: frames ``gap`` apart (:data:`FRAME_GAPS`, each its own condition ``gap-N``;
+  gap 1: the supplement's adjacent frames) aligned by their poses, then rotated apart; the later
+  frame a test frame, the earlier one too where the gap leaves any such pair
+  (:func:`frame_gap_pairs`);
 * ``3dmatch``: 3DMatch fragment pairs of ``gt.log``, aligned by the ground truth, then rotated apart
   (:func:`~equivreg.data.perturb.fragment_pair`); scored also by 3DMatch's registration recall in the
   fragments' frames (:func:`~equivreg.evaluate.metrics.summarize_registration`);
@@ -37,7 +45,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from ..data.perturb import CONDITIONS, RegistrationPair, adjacent_frames_pair, fragment_pair
+from ..data.perturb import CONDITIONS, RegistrationPair, adjacent_frames_pair, fragment_pair, scan_to_model_pair, virtual_view_pair
 from ..errors import InputError
 from ..data.sampling import evenly_spaced
 from .methods import DEFAULT_METHODS, METHODS, Estimates, run_method
@@ -45,13 +53,24 @@ from .metrics import (
     chamfer_right, flag_rates, modified_chamfer, rotation_errors, summarize, summarize_registration, transformation_rmse, translation_errors,
 )
 
-__all__ = ["Case", "SUITES", "ANGLES", "SYMMETRIC_CLASSES", "data_root", "make_cases", "fragment_error", "run_suite", "run_speed"]
+__all__ = ["Case", "SUITES", "ANGLES", "SYMMETRIC_CLASSES", "FRAME_GAPS", "data_root", "make_cases", "frame_gap_pairs", "fragment_error",
+           "run_suite", "run_speed"]
 
 ANGLES = (0, 30, 60, 90, 120, 150, 180)
 SUITES = (
-    "modelnet-copies", "modelnet-noise", "modelnet-density", "modelnet-resample", "modelnet-partial",
+    "modelnet-copies", "modelnet-noise", "modelnet-density", "modelnet-resample", "modelnet-partial", "virtual-views", "scan-to-model",
     "7scenes-resample", "7scenes-partial", "3dmatch", "ablation-neighbours",
 )
+#: The suites of virtual scans of meshes (objects in the unit cube, not metres).
+VIRTUAL_SUITES = ("virtual-views", "scan-to-model")
+#: ``virtual-views``: the angle between a pair's two viewpoints, uniform in this range per pair (the
+#: partial-overlap issue's 30–90°: from much overlap to little).
+VIEW_ANGLES_DEG = (30.0, 90.0)
+#: ``7scenes-partial``: the frame gaps of its pairs ``(f, f + gap)`` (the partial-overlap issue's, over
+#: the 50 shared frames 8..57); 1 is the supplement's adjacent frames.
+FRAME_GAPS = (1, 10, 25, 45)
+#: ModelNet10's voxel grids in the data folder (:func:`data_root`).
+MODELNET10_VOXELS = Path("modelnet10_voxels") / "modelnet10_vox32.npz"
 _CONDITION = {"copies": "copy", "noise": "noise", "density": "density", "resample": "resample", "partial": "partial"}
 #: The ModelNet40 classes that GeoTransformer's ``asymmetric`` ModelNet benchmark leaves out (its
 #: ``modelnet`` dataset, after RPM-Net's protocol): shapes with a rotational symmetry, whose true
@@ -108,7 +127,7 @@ def _shape_dataset(dataset: str):
         # Only the surface is used; the labelling insists on some inside query, which near-surface
         # queries give any closed shape (a single uniform query missed thin ones).
         cfg = PrepareConfig(surface_points=10_000, query_points=1, near_surface_points=256)
-        return SourceDataset(root / "modelnet10_voxels" / "modelnet10_vox32.npz", cfg, split="test"), "ModelNet10 test split (voxels 32³)"
+        return SourceDataset(root / MODELNET10_VOXELS, cfg, split="test"), "ModelNet10 test split (voxels 32³)"
     raise InputError(f"unknown dataset {dataset!r}: modelnet40 or modelnet10")
 
 
@@ -118,68 +137,159 @@ def _asymmetric_shapes(shapes) -> tuple[list[int], str]:
     return keep, f"symmetric classes dropped as GeoTransformer ({', '.join(SYMMETRIC_CLASSES)}): {len(keep)} shapes left"
 
 
-def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = None, dataset: str = "modelnet40",
-               seed: int = 0, asymmetric: bool = False) -> tuple[list[Case], str]:
-    """The pairs of a suite (``limit`` shapes/frames/fragment pairs, evenly spread) and its data label;
-    ``asymmetric``: without the shapes of :data:`SYMMETRIC_CLASSES` (ModelNet suites only)."""
-    rng = np.random.default_rng(seed)
-    cases: list[Case] = []
-    if suite.startswith("modelnet-") or suite == "ablation-neighbours":
-        shapes, label = _shape_dataset(dataset)
-        conditions = ["copy", "noise", "density"] if suite == "ablation-neighbours" else [_CONDITION[suite.split("-", 1)[1]]]
-        angle_list = (180.0,) if suite == "ablation-neighbours" else angles
-        pool = list(range(len(shapes)))
-        if asymmetric:
-            pool, note = _asymmetric_shapes(shapes)
-            label = f"{label}; {note}"
-        chosen = [pool[k] for k in evenly_spaced(len(pool), limit)]
-        if len(chosen) < len(pool):
-            label = f"{label}; {len(chosen)} of them, evenly spread"
-        skipped = []
-        for i in chosen:
-            try:
-                rec = shapes[i]
-            except InputError as exc:  # e.g. an empty ModelNet10 voxel grid: no surface to sample
-                skipped.append(str(exc))
-                continue
-            for cond in conditions:
-                for angle in angle_list:
-                    pair = _shift(CONDITIONS[cond](rec.surface, rng, float(angle)), rng)
-                    cases.append(Case(pair, float(angle), rec.category, _dense(rec.surface, rng), cond))
-        if skipped:
-            label = f"{label}; {len(skipped)} unusable shape(s) skipped"
-            warnings.warn(f"{suite}: skipped {len(skipped)} unusable shape(s): {'; '.join(skipped[:3])}", stacklevel=2)
-        return cases, label
-    if asymmetric:
-        raise InputError(f"{suite}: asymmetric applies to the ModelNet suites only")
-    root = data_root()
-    if suite.startswith("7scenes"):
-        from ..data.scans import SEVEN_SCENES_TEST_FROM, SevenScenesSequence
+def _skip_note(suite: str, label: str, skipped: list[str]) -> str:
+    """``label`` noting the unusable shapes ``skipped`` (their errors), with a warning."""
+    if not skipped:
+        return label
+    warnings.warn(f"{suite}: skipped {len(skipped)} unusable shape(s): {'; '.join(skipped[:3])}", stacklevel=4)  # make_cases' caller
+    return f"{label}; {len(skipped)} unusable shape(s) skipped"
 
-        seq = SevenScenesSequence(root / "7scenes_redkitchen_seq01")
-        test = [f for f in seq.frames if f >= SEVEN_SCENES_TEST_FROM and (suite == "7scenes-resample" or f + 1 in seq.frames)]
-        label = f"7-Scenes redkitchen seq-01, test frames {test[0]}..{test[-1]} (held out of fine-tuning)"
+
+def _shape_cases(suite: str, angles: tuple[float, ...], limit: int | None, dataset: str, asymmetric: bool,
+                 rng: np.random.Generator) -> tuple[list[Case], str]:
+    """The ModelNet suites' (and the ablation's) pairs of ``limit`` shapes and their data label."""
+    shapes, label = _shape_dataset(dataset)
+    conditions = ["copy", "noise", "density"] if suite == "ablation-neighbours" else [_CONDITION[suite.split("-", 1)[1]]]
+    angle_list = (180.0,) if suite == "ablation-neighbours" else angles
+    pool = list(range(len(shapes)))
+    if asymmetric:
+        pool, note = _asymmetric_shapes(shapes)
+        label = f"{label}; {note}"
+    chosen = [pool[k] for k in evenly_spaced(len(pool), limit)]
+    if len(chosen) < len(pool):
+        label = f"{label}; {len(chosen)} of them, evenly spread"
+    cases, skipped = [], []
+    for i in chosen:
+        try:
+            rec = shapes[i]
+        except InputError as exc:  # e.g. an empty ModelNet10 voxel grid: no surface to sample
+            skipped.append(str(exc))
+            continue
+        for cond in conditions:
+            for angle in angle_list:
+                pair = _shift(CONDITIONS[cond](rec.surface, rng, float(angle)), rng)
+                cases.append(Case(pair, float(angle), rec.category, _dense(rec.surface, rng), cond))
+    return cases, _skip_note(suite, label, skipped)
+
+
+def _unit_mesh(raw):
+    """The mesh of a :class:`~equivreg.data.sources.RawShape` in the unit cube (normalised as
+    :func:`~equivreg.data.prepare.label_shape` normalises the ModelNet10 suites' surfaces)."""
+    from ..data.occnet import occnet_normalization
+
+    mesh = raw.load_mesh()
+    loc, scale = occnet_normalization(*mesh.bounds)
+    return mesh.apply_translation(-loc).apply_scale(1.0 / scale)
+
+
+def _mesh_cases(suite: str, mesh, category: str | None, angles: tuple[float, ...], rng: np.random.Generator) -> list[Case]:
+    """A virtual-scan suite's pairs of one mesh, one per angle; the clean surface: :data:`_CHAMFER_POINTS`
+    points of the whole mesh, moved into each pair's source frame."""
+    import trimesh
+
+    cases = []
+    for angle in angles:
+        if suite == "virtual-views":
+            pair = virtual_view_pair(mesh, rng, angle_deg=float(rng.uniform(*VIEW_ANGLES_DEG)), max_angle_deg=float(angle))
+        else:
+            pair = scan_to_model_pair(mesh, rng, max_angle_deg=float(angle))
+        M = pair.meta["source_from_input"]
+        clean = np.asarray(trimesh.sample.sample_surface(mesh, _CHAMFER_POINTS, seed=rng)[0]) @ M[:3, :3].T + M[:3, 3]
+        cases.append(Case(_shift(pair, rng), float(angle), category, clean, suite))
+    return cases
+
+
+def _virtual_cases(suite: str, angles: tuple[float, ...], limit: int | None, rng: np.random.Generator) -> tuple[list[Case], str]:
+    """The virtual-scan suites' pairs of ``limit`` ModelNet10 test meshes (evenly spread) and their label."""
+    from ..data.sources import discover
+
+    raws = [s for s in discover(data_root() / MODELNET10_VOXELS) if s.split == "test"]
+    chosen = [raws[k] for k in evenly_spaced(len(raws), limit)]
+    scans = ("two virtual depth scans {:g}–{:g}° apart".format(*VIEW_ANGLES_DEG) if suite == "virtual-views"
+             else "one virtual depth scan against 1024 points of the whole surface")
+    label = f"ModelNet10 test split ({len(raws)} voxel grids 32³ as marching-cubes meshes in the unit cube), {scans}"
+    if len(chosen) < len(raws):
+        label = f"{label}; {len(chosen)} meshes, evenly spread"
+    cases, skipped = [], []
+    for raw in chosen:
+        try:
+            cases += _mesh_cases(suite, _unit_mesh(raw), raw.category, angles, rng)
+        except InputError as exc:  # an empty voxel grid, or a view that missed the mesh
+            skipped.append(str(exc))
+    return cases, _skip_note(suite, label, skipped)
+
+
+def frame_gap_pairs(frames: list[int], gap: int, test_from: int) -> list[tuple[int, int]]:
+    """The pairs ``(f, f + gap)`` of ``frames`` whose later frame is a test frame (``>= test_from``) and
+    whose earlier one is too, unless no pair has both (a gap longer than the test frames): then the
+    earlier frame precedes the test frames, so fine-tuning may have seen it, but never the later one.
+
+    >>> frame_gap_pairs(list(range(8, 58)), 45, 38)
+    [(8, 53), (9, 54), (10, 55), (11, 56), (12, 57)]
+    """
+    have = set(frames)
+    pairs = [(f, f + gap) for f in frames if f + gap in have and f + gap >= test_from]
+    return [(i, j) for i, j in pairs if i >= test_from] or pairs
+
+
+def _seven_scenes_cases(suite: str, angles: tuple[float, ...], limit: int | None, rng: np.random.Generator) -> tuple[list[Case], str]:
+    """The 7-Scenes suites' pairs (``limit`` frames, or frame pairs per gap, evenly spread) and their label."""
+    from ..data.scans import SEVEN_SCENES_TEST_FROM, SevenScenesSequence
+
+    seq = SevenScenesSequence(data_root() / "7scenes_redkitchen_seq01")
+    cases: list[Case] = []
+    if suite == "7scenes-resample":
+        test = [f for f in seq.frames if f >= SEVEN_SCENES_TEST_FROM]
         frames = [test[i] for i in evenly_spaced(len(test), limit)]
+        label = f"7-Scenes redkitchen seq-01, test frames {test[0]}..{test[-1]} (held out of fine-tuning)"
         if len(frames) < len(test):
             label = f"{label}; {len(frames)} of them, evenly spread"
         for f in frames:
+            pts = seq.points(f, stride=2)
             for angle in angles:
-                if suite == "7scenes-resample":
-                    pts = seq.points(f, stride=2)
-                    pair = CONDITIONS["resample"](pts, rng, float(angle))
-                    clean = _dense(pts, rng)
-                else:
-                    pair = adjacent_frames_pair(seq, f, f + 1, rng, max_angle_deg=float(angle), stride=2)
-                    clean = _dense(pair.source, rng)
-                cases.append(Case(_shift(pair, rng), float(angle), None, clean, suite.split("-")[1], scan=True))
+                pair = CONDITIONS["resample"](pts, rng, float(angle))
+                clean = _dense(pts, rng)  # before the shift: the order of the draws fixes the pairs
+                cases.append(Case(_shift(pair, rng), float(angle), None, clean, "resample", scan=True))
         return cases, label
+    notes = []
+    for gap in FRAME_GAPS:
+        pairs = frame_gap_pairs(seq.frames, gap, SEVEN_SCENES_TEST_FROM)
+        chosen = [pairs[k] for k in evenly_spaced(len(pairs), limit)]
+        seen = [i for i, _ in chosen if i < SEVEN_SCENES_TEST_FROM]
+        count = f"{len(chosen)} of {len(pairs)}" if len(chosen) < len(pairs) else str(len(pairs))
+        notes.append(f"gap {gap}: {count} pairs" + (f" (earlier frames {seen[0]}..{seen[-1]}, of fine-tuning's)" if seen else ""))
+        for i, j in chosen:
+            for angle in angles:
+                pair = adjacent_frames_pair(seq, i, j, rng, max_angle_deg=float(angle), stride=2)
+                clean = _dense(pair.source, rng)
+                cases.append(Case(_shift(pair, rng), float(angle), None, clean, f"gap-{gap}", scan=True))
+    label = (f"7-Scenes redkitchen seq-01, frame pairs (f, f + gap) with the later frame a test frame ({SEVEN_SCENES_TEST_FROM}.."
+             f"{seq.frames[-1]}, held out of fine-tuning), the earlier one too where the gap allows: {', '.join(notes)}")
+    return cases, label
+
+
+def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = None, dataset: str = "modelnet40",
+               seed: int = 0, asymmetric: bool = False) -> tuple[list[Case], str]:
+    """The pairs of a suite (``limit`` shapes/meshes/frames/fragment pairs, evenly spread; on
+    ``7scenes-partial`` frame pairs per gap) and its data label; ``asymmetric``: without the shapes of
+    :data:`SYMMETRIC_CLASSES` (ModelNet suites only)."""
+    rng = np.random.default_rng(seed)
+    if suite.startswith("modelnet-") or suite == "ablation-neighbours":
+        return _shape_cases(suite, angles, limit, dataset, asymmetric, rng)
+    if asymmetric:
+        raise InputError(f"{suite}: asymmetric applies to the ModelNet suites only")
+    if suite in VIRTUAL_SUITES:
+        return _virtual_cases(suite, angles, limit, rng)
+    if suite in ("7scenes-resample", "7scenes-partial"):
+        return _seven_scenes_cases(suite, angles, limit, rng)
     if suite == "3dmatch":
         from ..data.scans import ThreeDMatchScene
 
-        scenes = [ThreeDMatchScene(p) for p in sorted((root / "3dmatch").iterdir()) if p.is_dir()]
+        scenes = [ThreeDMatchScene(p) for p in sorted((data_root() / "3dmatch").iterdir()) if p.is_dir()]
         pairs = [(scene, fp) for scene in scenes for fp in scene.gt_pairs()]
         chosen = evenly_spaced(len(pairs), limit)
         label = f"3DMatch fragments of {len(scenes)} scenes ({len(chosen)} of {len(pairs)} ground-truth pairs)"
+        cases = []
         for k in chosen:
             scene, fp = pairs[k]
             for angle in angles:
@@ -293,8 +403,8 @@ def _method_opts(method: str, weights: str | None, seed: int) -> tuple[str, dict
     return name, {"model": model, "seed": seed, **opts}
 
 
-#: Beside :data:`DEFAULT_METHODS` on the real-scan suites and in the speed table: the global search
-#: (made for partial scans; on ModelNet shapes it changed nothing but the time).
+#: Beside :data:`DEFAULT_METHODS` on the scan suites (real and virtual) and in the speed table: the
+#: global search (made for partial scans; on ModelNet shapes it changed nothing but the time).
 SEARCH = "equivreg(search)"
 
 
@@ -338,7 +448,8 @@ def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tup
         if suite == "ablation-neighbours":
             methods = ("equivreg(knn)", "equivreg(ball)")
         else:
-            methods = scan_methods(weights) if suite.startswith(("7scenes", "3dmatch")) else DEFAULT_METHODS
+            methods = (scan_methods(weights) if suite.startswith(("7scenes", "3dmatch"))
+                       else _with_search() if suite in VIRTUAL_SUITES else DEFAULT_METHODS)
     cases, label = make_cases(suite, tuple(angles), limit=limit, dataset=dataset, seed=seed, asymmetric=asymmetric)
     if not cases:
         raise InputError(f"{suite}: no pairs (check --limit and the data)")

@@ -79,12 +79,24 @@ def _flag_cell(rec: dict[str, Any]) -> str:
     return " / ".join("–" if rec.get(k) is None else f"{rec[k]:.2f}" for k in ("flag_catches", "flag_false"))
 
 
+def _conditions(res: dict[str, Any]) -> list[str]:
+    """The suite's conditions in natural order (gap-1, gap-10, gap-25, gap-45)."""
+    import re
+
+    return sorted({r["condition"] for r in res["results"]},
+                  key=lambda c: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", str(c))])
+
+
 def format_suite(res: dict[str, Any]) -> str:
     """Markdown tables: mean error (rows methods, columns max angle or condition), on 3DMatch also the
     registration recall per column, then median, recalls, Chamfer and its recall, translation error
     (and 3DMatch's columns) and time at the largest column, then per class."""
-    by_method: dict[str, dict[Any, dict]] = defaultdict(dict)
     ablation = res["suite"] == "ablation-neighbours"
+    conditions = _conditions(res)
+    if not ablation and len(conditions) > 1:  # e.g. 7scenes-partial's frame gaps: one set of tables each
+        return "\n\n".join(format_suite({**res, "suite": f"{res['suite']} ({c})", "per_class": {},
+                                          "results": [r for r in res["results"] if r["condition"] == c]}) for c in conditions)
+    by_method: dict[str, dict[Any, dict]] = defaultdict(dict)
     for r in res["results"]:
         by_method[r["method"]][r["condition"] if ablation else r["max_angle"]] = r
     cols = sorted({c for m in by_method.values() for c in m}, key=lambda c: (str(c) if ablation else float(c)))
@@ -167,21 +179,22 @@ def plot_suite(res: dict[str, Any], path: str | Path) -> None:
     import matplotlib.pyplot as plt
 
     by_method: dict[str, list[tuple[float, float]]] = defaultdict(list)
+    several = len(_conditions(res)) > 1
     for r in res["results"]:
-        by_method[r["method"]].append((r["max_angle"], r["mean_deg"]))
+        by_method[f"{r['method']} ({r['condition']})" if several else r["method"]].append((r["max_angle"], r["mean_deg"]))
     colours = plt.get_cmap("tab20").colors
     fig, ax = plt.subplots(figsize=(8.6, 4.4), dpi=120)
     for k, (m, pts) in enumerate(by_method.items()):
         pts.sort()
-        line, marker = _STYLES[k % len(_STYLES)]
+        line, marker = _STYLES[(k + k // 20) % len(_STYLES)]  # past 20 lines the colours repeat, the styles shift
         ax.plot([a for a, _ in pts], [max(e, 1e-6) for _, e in pts], linestyle=line, marker=marker, markersize=4,
-                color=colours[(2 * k) % 20 if k < 10 else (2 * k + 1) % 20], label=m, alpha=0.9)
+                color=colours[(2 * k) % 20 if k % 20 < 10 else (2 * k + 1) % 20], label=m, alpha=0.9)
     ax.set_yscale("log")
     ax.set_xlabel("max initial rotation angle (°)")
     ax.set_ylabel("mean rotation error (°)")
     ax.set_title("\n".join(textwrap.wrap(f"{res['suite']} — {res['dataset']}", 80)), fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, ncol=1 + len(by_method) // 24)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp)

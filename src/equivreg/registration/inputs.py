@@ -40,6 +40,8 @@ def _from_library(cloud: Any, name: str, seed: int) -> np.ndarray | tuple[np.nda
     """Points of an Open3D or trimesh object (meshes sampled on their surface as mesh files are; an
     Open3D cloud's normals too, when it has them); ``None`` for anything else."""
     module = type(cloud).__module__
+    if isinstance(cloud, np.ndarray):  # trimesh's TrackedArray and other array subclasses are arrays
+        return None
     if module.startswith("trimesh"):
         import trimesh
 
