@@ -157,6 +157,7 @@ def run_method(name: str, pairs: Sequence[Pair], opts: dict) -> tuple[Estimates,
     import open3d as o3d
 
     o3d.utility.random.seed(opts.get("seed", 0))  # RANSAC is randomised: the same draw every run
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # no stray warnings in the tables
     start = time.perf_counter()
     out = METHODS[name].run(pairs, opts)
     seconds = (time.perf_counter() - start) / max(1, len(pairs))
