@@ -97,16 +97,8 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
                    f"are within {defaults.MIN_GAP:.0%}%)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="equivreg",
-        description="Global, correspondence-free rotational registration of point clouds with "
-        "SO(3)-equivariant features (Zhu et al., CoRL 2021).",
-    )
-    parser.add_argument("--version", action="version", version=f"equivreg {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
-
+def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparsers type)
+    """``equivreg register``."""
     reg = sub.add_parser(
         "register",
         help="estimate the rotation (and translation) aligning SOURCE onto TARGET",
@@ -145,6 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "polished and refined poses compared together (slower; better on noisy copies, not on resampled shapes); none: the closed-form hypotheses as they are")
     _add_model_options(reg)
 
+
+def _prepare_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparsers type)
+    """``equivreg prepare``."""
     prep = sub.add_parser(
         "prepare",
         help="convert meshes, voxel grids or furniture libraries into OccNet-format training data",
@@ -169,6 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     prep.add_argument("--split", default=None, help="only this split (train/test) of sources that have splits")
     prep.add_argument("--seed", type=SEED, default=0)
 
+
+def _train_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparsers type)
+    """``equivreg train``."""
     tr = sub.add_parser(
         "train",
         help="train the encoder and occupancy decoder (stage 1 occupancy, stage 2 + registration, stage 3 scans)",
@@ -182,6 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--run-dir", metavar="DIR", help="override the config's run_dir")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+
+def _benchmark_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparsers type)
+    """``equivreg benchmark``."""
     bench = sub.add_parser(
         "benchmark",
         help="run the paper's experiments with the baselines on identical pairs; tables, JSON, plots",
@@ -215,6 +216,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", default="docs", help="for 'all': where results.md, plots/ and json/ go (default docs)")
     bench.add_argument("--seed", type=SEED, default=0)
 
+
+def _demo_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparsers type)
+    """``equivreg demo`` and ``equivreg weights``."""
     sub.add_parser("weights", help="list the weights names --weights accepts (shipped, with their model cards, and presets)",
                    description="List 'default', the shipped weights (each with its model card) and the untrained presets.")
 
@@ -231,6 +235,20 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=SEED, default=0)
     demo.add_argument("--conditions", help="comma-separated: copy, noise, resample (default: copy for untrained "
                       "models, all three for trained ones)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="equivreg",
+        description="Global, correspondence-free rotational registration of point clouds with "
+        "SO(3)-equivariant features (Zhu et al., CoRL 2021).",
+    )
+    parser.add_argument("--version", action="version", version=f"equivreg {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    for add in (_register_parser, _prepare_parser, _train_parser, _benchmark_parser, _demo_parser):
+        add(sub)
     return parser
 
 
@@ -487,8 +505,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
-    from .evaluate import SUITES, format_quoted, format_speed, format_suite, plot_suite, results_page, run_speed, run_suite, write_json
-    from .evaluate.report import plot_example
+    from .evaluate import SUITES, format_quoted, format_speed, format_suite, plot_suite, run_speed, run_suite, write_json
 
     if args.suite == "all" or args.plot:
         _need("matplotlib", "bench", "benchmark plots")
@@ -512,27 +529,7 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
                          seed=args.seed, asymmetric=asymmetric)
 
     if args.suite == "all":
-        out = Path(args.out)
-        (out / "plots").mkdir(parents=True, exist_ok=True)
-        (out / "json").mkdir(parents=True, exist_ok=True)
-        results, plots = [], {}
-        for suite in (*SUITES, "speed"):
-            res = one(suite)
-            write_json(res, out / "json" / f"{suite}.json")
-            if suite not in ("speed", "ablation-neighbours"):
-                plot_suite(res, out / "plots" / f"{suite}.png")
-                plot_example(suite, out / "plots" / f"{suite}-example.png", weights=weights)
-                plots |= {suite: f"plots/{suite}.png", f"{suite} example": f"plots/{suite}-example.png"}
-            results.append(res)
-            print(format_speed(res) if suite == "speed" else format_suite(res), end="\n\n", flush=True)
-        options = (("limit", args.limit), ("methods", args.methods), ("weights", args.weights if weights else None),
-                   ("angles", None if args.angles == "0,30,60,90,120,150,180" else args.angles),
-                   ("dataset", None if args.dataset == "modelnet40" else args.dataset), ("seed", args.seed or None),
-                   ("asymmetric", "" if args.asymmetric else None))
-        command = "equivreg benchmark all" + "".join(f" --{k} {v}".rstrip() for k, v in options if v is not None and v is not False)
-        atomic_write_text(out / "results.md", results_page(results, weights=load_model(weights).name, command=command, plots=plots))
-        print(f"results page written to {out / 'results.md'}")
-        return 0
+        return _benchmark_all(args, one, weights)
     if args.suite not in (*SUITES, "speed"):
         raise InputError(f"unknown suite {args.suite!r}: choose from {', '.join((*SUITES, 'speed', 'all'))}")
     res = one(args.suite)
@@ -544,6 +541,35 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
         write_json(res, args.json)
     if args.plot and args.suite != "speed":
         plot_suite(res, args.plot)
+    return 0
+
+
+def _benchmark_all(args: argparse.Namespace, one, weights: str | None) -> int:  # noqa: ANN001
+    """``benchmark all``: every suite, its JSON, plots and one pair's picture, then the results page."""
+    from .evaluate import SUITES, format_speed, format_suite, plot_suite, results_page, write_json
+    from .evaluate.report import plot_example
+
+    out = Path(args.out)
+    (out / "plots").mkdir(parents=True, exist_ok=True)
+    (out / "json").mkdir(parents=True, exist_ok=True)
+    results, plots = [], {}
+    for suite in (*SUITES, "speed"):
+        res = one(suite)
+        write_json(res, out / "json" / f"{suite}.json")
+        if suite not in ("speed", "ablation-neighbours"):
+            plot_suite(res, out / "plots" / f"{suite}.png")
+            plot_example(suite, out / "plots" / f"{suite}-example.png", weights=weights, dataset=args.dataset, seed=args.seed,
+                         asymmetric=args.asymmetric and suite.startswith("modelnet-"))
+            plots |= {suite: f"plots/{suite}.png", f"{suite} example": f"plots/{suite}-example.png"}
+        results.append(res)
+        print(format_speed(res) if suite == "speed" else format_suite(res), end="\n\n", flush=True)
+    options = (("limit", args.limit), ("methods", args.methods), ("weights", args.weights if weights else None),
+               ("angles", None if args.angles == "0,30,60,90,120,150,180" else args.angles),
+               ("dataset", None if args.dataset == "modelnet40" else args.dataset), ("seed", args.seed or None),
+               ("asymmetric", "" if args.asymmetric else None))
+    command = "equivreg benchmark all" + "".join(f" --{k} {v}".rstrip() for k, v in options if v is not None and v is not False)
+    atomic_write_text(out / "results.md", results_page(results, weights=load_model(weights).name, command=command, plots=plots))
+    print(f"results page written to {out / 'results.md'}")
     return 0
 
 

@@ -201,14 +201,15 @@ def plot_suite(res: dict[str, Any], path: str | Path) -> None:
     plt.close(fig)
 
 
-def plot_example(suite: str, path: str | Path, *, weights: str | None = None) -> None:
-    """A picture of one pair of ``suite`` (its first pair at 180°) before and after the default
-    registration (:func:`equivreg.plot.plot_registration`)."""
+def plot_example(suite: str, path: str | Path, *, weights: str | None = None, dataset: str = "modelnet40", seed: int = 0,
+                 asymmetric: bool = False) -> None:
+    """A picture of one pair of ``suite`` (its first pair at 180°, from the run's data options) before
+    and after the default registration (:func:`equivreg.plot.plot_registration`)."""
     from ..plot import plot_registration
     from ..registration import register
     from .benchmark import make_cases
 
-    cases, label = make_cases(suite, (180.0,), limit=1)
+    cases, label = make_cases(suite, (180.0,), limit=1, dataset=dataset, seed=seed, asymmetric=asymmetric)
     case = cases[0]
     result = register(case.pair.source, case.pair.target, model=weights)
     plot_registration(case.pair.source, case.pair.target, result, path,
