@@ -21,6 +21,7 @@ __all__ = [
     "UntrainedModelWarning",
     "save_checkpoint",
     "load_checkpoint",
+    "load_weights",
     "check_finite_weights",
     "load_model",
     "available_weights",
@@ -104,7 +105,7 @@ def check_finite_weights(model: nn.Module, path: str | os.PathLike[str]) -> None
             raise CheckpointError(f"{path}: weight {name} holds NaN or Inf values: use an earlier checkpoint")
 
 
-def _load_weights(model: EquivRegModel, state: Any, path: Path) -> None:
+def load_weights(model: EquivRegModel, state: Any, path: str | os.PathLike[str]) -> None:
     """``model.load_state_dict(state)``, or one :class:`CheckpointError` line that says what differs."""
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: incompatible checkpoint (no weights in it)")
@@ -144,7 +145,7 @@ def load_checkpoint(path: str | os.PathLike[str]) -> EquivRegModel:
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: incompatible checkpoint (its model settings: {exc})".splitlines()[0]) from None
-    _load_weights(model, payload.get("state_dict"), path)
+    load_weights(model, payload.get("state_dict"), path)
     check_finite_weights(model, path)
     return model.eval()
 

@@ -36,7 +36,7 @@ from ..data.loaders import EpochBatches, OccupancySamples, PairSamples, RandomCo
 from ..errors import CheckpointError, InputError
 from ..geometry import rotation_error_deg
 from ..models import DECODER_PRESETS, ENCODER_PRESETS, EquivRegModel, save_checkpoint
-from ..models.model import check_finite_weights
+from ..models.model import check_finite_weights, load_weights
 from .config import DataConfig, StageConfig, TrainConfig
 from .losses import conditioning_loss, consistency_loss, occupancy_iou, occupancy_loss, registration_loss
 
@@ -261,7 +261,7 @@ class Trainer:
         if changed:  # batch order and stage boundaries would shift under the resumed weights
             raise CheckpointError(f"{path}: the run was started with other {', '.join(changed)} settings: use another run_dir")
         try:
-            self.model.load_state_dict(payload["state_dict"])
+            load_weights(self.model, payload["state_dict"], path)  # one line that says what differs
             check_finite_weights(self.model, path)
             self.optimizer.load_state_dict(payload["optimizer"])
             self.step, self.best = int(payload["step"]), dict(payload.get("best", {}))
