@@ -155,3 +155,17 @@ def test_fps_sampling_matches_inference_and_cuts_consistently(procedural):
     random_pts = OccupancySamples(procedural, n_points=200, n_queries=16, noise=0.0, seed=4)[0]["points"].numpy()
     gap = lambda p: cKDTree(p).query(p, k=2)[0][:, 1].min()  # noqa: E731
     assert gap(s["points"].numpy()) > 2 * gap(random_pts)
+
+
+def test_cropped_pairs_are_partial_views_with_whole_shape_queries(procedural):
+    """``crop``: each cloud is the part of a larger sample on one side of its own plane (the same
+    count), while its queries and labels still cover the whole shape."""
+    whole = PairSamples(procedural, n_points=300, n_queries=128, noise=0.0, seed=1)[0]
+    cropped = PairSamples(procedural, n_points=300, n_queries=128, noise=0.0, seed=1, crop=0.5)[0]
+    assert cropped["source_points"].shape == whole["source_points"].shape == (300, 3)
+    # a half view: the raw centroid of the cropped cloud lies far from the whole cloud's, relative to its size
+    shift = float((cropped["source_centroid"] - whole["source_centroid"]).norm() / whole["source_scale"])
+    assert shift > 0.3
+    assert cropped["source_queries"].shape == (128, 3) and 0 < float(cropped["source_occupancy"].mean()) < 1
+    same = PairSamples(procedural, n_points=300, n_queries=128, noise=0.0, seed=1, crop=1.0)[0]
+    assert torch.equal(same["source_points"], whole["source_points"])  # crop 1 draws exactly as before

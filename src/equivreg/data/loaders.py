@@ -59,14 +59,18 @@ class _Samples(Dataset):
     def _rng(self, epoch: int, index: int) -> np.random.Generator:
         return np.random.default_rng([self.seed, epoch, index])
 
-    def _draw(self, record, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _draw(self, record, n: int, rng: np.random.Generator, crop: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if record.queries is None:
             raise InputError(f"{record.name}: no occupancy labels (prepare the source first)")
-        if self.fps:  # inference's sampling: FPS of a random 2n; any prefix is again an FPS sample
-            pool = record.surface[rng.choice(len(record.surface), size=min(2 * n, len(record.surface)), replace=False)]
-            pts = farthest_point_sample(pool, n)
+        m = n if crop >= 1.0 else int(np.ceil(n / crop))  # a crop keeps n of m points: one count per batch
+        if self.fps:  # inference's sampling: FPS of a random 2m; any prefix is again an FPS sample
+            pool = record.surface[rng.choice(len(record.surface), size=min(2 * m, len(record.surface)), replace=False)]
+            pts = farthest_point_sample(pool, m)
         else:
-            pts = record.surface[rng.choice(len(record.surface), size=n, replace=n > len(record.surface))]
+            pts = record.surface[rng.choice(len(record.surface), size=m, replace=m > len(record.surface))]
+        if crop < 1.0:  # the n points on one side of a random plane (a partial view)
+            d = rng.normal(size=3)
+            pts = pts[np.argsort(pts @ d)[:n]]
         pts = pts + self.noise * rng.normal(size=pts.shape)
         qi = rng.choice(len(record.queries), size=self.n_queries, replace=self.n_queries > len(record.queries))
         return pts, record.queries[qi], record.occupancy[qi]
@@ -103,9 +107,9 @@ class PairSamples(_Samples):
     itself has no rotation)."""
 
     def __init__(self, shapes: ShapeDataset, *, n_points: int = 1200, n_queries: int = 2048, noise: float = 0.01,
-                 seed: int = 0, fps: bool = False) -> None:
+                 seed: int = 0, fps: bool = False, crop: float = 1.0) -> None:
         super().__init__(shapes, n_queries=n_queries, noise=noise, seed=seed, fps=fps)
-        self.n_points = n_points
+        self.n_points, self.crop = n_points, crop
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
         epoch, index = self._key(key)
@@ -114,7 +118,7 @@ class PairSamples(_Samples):
         out: dict[str, torch.Tensor] = {"index": torch.tensor(index), "epoch": torch.tensor(epoch)}
         poses = []
         for side in ("source", "target"):
-            pts, queries, occ = self._draw(record, self.n_points, rng)
+            pts, queries, occ = self._draw(record, self.n_points, rng, self.crop)
             R = rotation_by_protocol(180.0, rng)
             poses.append(R)
             out.update({f"{side}_{k}": v for k, v in _frame(pts, queries, R).items()})

@@ -156,6 +156,10 @@ class StageConfig:
             so that pairs also differ in density.
         fps: draw input points by farthest-point sampling, as ``register`` does (a density lever);
             ``false`` draws them uniformly at random, as the paper.
+        crop: stage 2: each cloud of a pair is the part of a larger sample on one side of its own
+            random plane, this fraction of it (1: whole clouds; the partial-overlap benchmark keeps
+            0.7). Queries stay on the whole shape, so the decoder learns to complete what a view
+            misses, and the registration losses see partial pairs.
     """
 
     steps: int = _setting(0, 0)
@@ -172,6 +176,7 @@ class StageConfig:
     conditioning_target: float = _setting(0.25, 0, 1, open_lo=True)
     match_points: bool = False
     fps: bool = False
+    crop: float = _setting(1.0, 0.3, 1.0)  # below 0.3 a crop of 400 points is a sliver: nothing to register
 
     def __post_init__(self) -> None:
         _check_fields(self)

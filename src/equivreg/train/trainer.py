@@ -219,7 +219,8 @@ class Trainer:
             samples = OccupancySamples(self.train_shapes, n_points=hi, n_queries=stage.queries, noise=stage.noise, seed=seed, fps=stage.fps)
             counts = RandomCounts({"points": (lo, hi)}, seed=seed)
         elif kind == 2:
-            samples = PairSamples(self.train_shapes, n_points=hi, n_queries=stage.queries, noise=stage.noise, seed=seed, fps=stage.fps)
+            samples = PairSamples(self.train_shapes, n_points=hi, n_queries=stage.queries, noise=stage.noise, seed=seed, fps=stage.fps,
+                                  crop=stage.crop)
             counts = RandomCounts({"source_points": (lo, hi), "target_points": (lo, hi)}, seed=seed, shared=stage.match_points)
         else:
             samples = ScanPairSamples(self.scans, self.scan_train_frames, n_points=hi, noise=stage.noise, seed=seed)
