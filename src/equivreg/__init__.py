@@ -12,6 +12,7 @@ Typical use::
     result.ambiguous  # another pose fits nearly as well (a symmetric shape)
 """
 
+from ._lazy import lazy_attributes
 from .errors import CheckpointError, DegenerateInputError, EquivregError, InputError, InvalidPointsWarning, UntrainedModelWarning
 
 __version__ = "0.1.0"
@@ -44,16 +45,4 @@ __all__ = [
     "write_ply",
 ]
 
-
-def __getattr__(name: str):  # noqa: ANN202
-    if name in _LAZY:
-        import importlib
-
-        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'equivreg' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_attributes(__name__, globals(), _LAZY)

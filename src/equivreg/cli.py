@@ -61,7 +61,7 @@ def _int_at_least(low: int, high: int | None = None):  # noqa: ANN202
     return parse
 
 
-SEED = _int_at_least(0, 2**32 - 1)  # every seed the data, training and registration seeds take
+SEED = _int_at_least(0, defaults.MAX_SEED)
 
 
 def _add_model_options(p: argparse.ArgumentParser) -> None:

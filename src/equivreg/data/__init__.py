@@ -1,6 +1,8 @@
 """Data: procedural shapes, shape sources and datasets, the OccNet format, ``prepare``, real scans,
 the virtual scanner, perturbations and training loaders."""
 
+from .._lazy import lazy_attributes
+
 # Loaded on first use (PEP 562): a prepare worker or a reader of one module does not import torch
 # through the loaders.
 _LAZY = {
@@ -62,16 +64,4 @@ __all__ = [
     "write_occnet_shape",
 ]
 
-
-def __getattr__(name: str):  # noqa: ANN202
-    if name in _LAZY:
-        import importlib
-
-        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'equivreg.data' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_attributes(__name__, globals(), _LAZY)

@@ -121,8 +121,8 @@ class Intrinsics:
     """Pinhole intrinsics in pixels; pixel ``(u, v)`` (column, row; integer indices) looks along
     ``((u - cx) / fx, (v - cy) / fy, 1)`` in the camera frame (x right, y down, z forward).
 
-    >>> Intrinsics(585.0, 585.0, 320.0, 240.0, 640, 480).matrix[0]
-    array([585.,   0., 320.])
+    >>> bool(np.allclose(Intrinsics(585.0, 585.0, 320.0, 240.0, 640, 480).matrix[0], [585.0, 0.0, 320.0]))
+    True
     """
 
     fx: float
@@ -214,8 +214,8 @@ def depth_to_points(
     ``pose [4, 4]``.
 
     >>> K = Intrinsics(2.0, 2.0, 1.0, 0.0, 2, 1)
-    >>> depth_to_points(np.array([[0, 3000]], dtype=np.uint16), K)  # pixel (u=1, v=0) at 3 m
-    array([[0., 0., 3.]])
+    >>> bool(np.allclose(depth_to_points(np.array([[0, 3000]], dtype=np.uint16), K), [[0.0, 0.0, 3.0]]))  # (u=1, v=0) at 3 m
+    True
     """
     depth = np.asarray(depth)
     if depth.ndim != 2:

@@ -19,6 +19,7 @@ Each stage is usable alone, e.g. ``verify(source, target, rotations)`` on poses 
 or ``evaluate(source, target, result.transformation)`` on any transform.
 """
 
+from .._lazy import lazy_attributes
 from . import defaults  # plain constants: importing them loads neither torch nor the stages
 
 # The stages load on first use (PEP 562), so that the CLI can read ``defaults`` for its help text
@@ -43,16 +44,4 @@ __all__ = [
     "register_many", "search_rotations", "select", "verify",
 ]
 
-
-def __getattr__(name: str):  # noqa: ANN202
-    if name in _LAZY:
-        import importlib
-
-        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'equivreg.registration' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_attributes(__name__, globals(), _LAZY)

@@ -8,7 +8,7 @@ whether a change moved any answer.
 from __future__ import annotations
 
 __all__ = [
-    "POINTS", "BATCH_SIZE", "MAX_ENCODED_POINTS", "MAX_COORDINATE", "MIN_GAP", "SPIN_GAP", "SPINS", "SEARCH_BASES",
+    "POINTS", "BATCH_SIZE", "MAX_ENCODED_POINTS", "MAX_COORDINATE", "MAX_SEED", "MIN_GAP", "SPIN_GAP", "SPINS", "SEARCH_BASES",
     "SEARCH_POOL", "SEARCH_FIT", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO",
     "AMBIGUOUS_RATIO", "FIT_FLOOR", "ICP_THRESHOLD", "ICP_MAX_ITERATIONS", "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE",
 ]
@@ -22,6 +22,8 @@ BATCH_SIZE = 8
 MAX_ENCODED_POINTS = 65_536
 #: Largest coordinate magnitude accepted: squared distances of any cloud stay finite in float64.
 MAX_COORDINATE = 1e100
+#: Largest seed anywhere in equivreg (registration, data, training): numpy's legacy seeding takes it.
+MAX_SEED = 2**32 - 1
 
 # --- hypotheses ----------------------------------------------------------------------------------
 #: ``align="axes"``: smallest relative gap between successive variances for which axes are trusted.

@@ -35,15 +35,11 @@ class Sampled:
     verified_on: dict[int, Cloud]
 
 
-def _indices(count: int, n: int | None, sampling: Sampling, rng: np.random.Generator, points: np.ndarray) -> np.ndarray:
+def _sample(cloud: Cloud, n: int | None, sampling: Sampling, rng: np.random.Generator) -> Cloud:
+    """``n`` points of ``cloud`` (with their normals) by ``sampling``; all of them for ``None``."""
     if n is None:
-        return np.arange(count)
-    if sampling is Sampling.FPS:
-        return farthest_point_indices(points, n)
-    return random_indices(count, n, rng)
-
-
-def _subset(cloud: Cloud, idx: np.ndarray) -> Cloud:
+        return cloud
+    idx = farthest_point_indices(cloud.points, n) if sampling is Sampling.FPS else random_indices(len(cloud.points), n, rng)
     return Cloud(cloud.points[idx], None if cloud.normals is None else cloud.normals[idx])
 
 
@@ -70,7 +66,7 @@ def sample(inputs: list[Cloud], pair_inputs: list[tuple[int, int]], labels: list
             if (inp, count) not in slots:
                 slots[(inp, count)] = len(clouds)
                 slot_input.append(inp)
-                first = _subset(inputs[inp], _indices(size, count, options.sampling, rng, inputs[inp].points))
+                first = _sample(inputs[inp], count, options.sampling, rng)
                 subsets = [first.points]
                 if count is not None:
                     subsets += [inputs[inp].points[random_indices(size, count, rng)] for _ in range(options.votes - 1)]
@@ -83,8 +79,7 @@ def sample(inputs: list[Cloud], pair_inputs: list[tuple[int, int]], labels: list
         size = len(inputs[inp].points)
         count = points if points is not None and size > points else None
         known = slots.get((inp, count))
-        verified_on[inp] = firsts[known] if known is not None else _subset(
-            inputs[inp], _indices(size, count, options.sampling, rng, inputs[inp].points))
+        verified_on[inp] = firsts[known] if known is not None else _sample(inputs[inp], count, options.sampling, rng)
     return Sampled(clouds, slot_input, pair_slots, verified_on)
 
 

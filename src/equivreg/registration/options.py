@@ -13,7 +13,7 @@ import torch
 from ..errors import InputError
 from . import defaults
 
-__all__ = ["Align", "Refine", "Sampling", "Precision", "RegistrationOptions", "MAX_SEED"]
+__all__ = ["Align", "Refine", "Sampling", "Precision", "RegistrationOptions"]
 
 
 class Align(str, Enum):
@@ -65,10 +65,6 @@ def _enum(kind: type[Enum], value: Any, field: str) -> Enum:
         raise InputError(f"{field} must be one of {choices}, got {value!r}") from None
 
 
-#: Largest seed: numpy and torch both take it (torch refuses 2**64 and above).
-MAX_SEED = 2**63 - 1
-
-
 def _integer(value: Any, field: str, low: int, high: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low or (high is not None and value > high):
         raise InputError(f"{field} must be an integer >= {low}{'' if high is None else f' and <= {high}'}, got {value!r}")
@@ -111,7 +107,7 @@ class RegistrationOptions:
             object.__setattr__(self, name, _enum(kind, getattr(self, name), name))
         if self.points is not None:
             object.__setattr__(self, "points", _integer(self.points, "points", 1))
-        for name, low, high in (("batch_size", 1, None), ("seed", 0, MAX_SEED), ("votes", 1, None)):
+        for name, low, high in (("batch_size", 1, None), ("seed", 0, defaults.MAX_SEED), ("votes", 1, None)):
             object.__setattr__(self, name, _integer(getattr(self, name), name, low, high))
         if not isinstance(self.match_points, (bool, np.bool_)):
             raise InputError(f"match_points must be True or False, got {self.match_points!r}")

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
+from ..registration.defaults import MAX_SEED
 from ..models import DECODER_PRESETS, ENCODER_PRESETS
 
 __all__ = ["StageConfig", "DataConfig", "ValConfig", "TrainConfig", "load_config", "CONFIG_DIR"]
@@ -49,8 +50,7 @@ STEP_BYTES_PER_QUERY_CHANNEL = 256
 #: One step must fit an 80 GiB GPU (H100) or a 128 GiB host with room left for the weights, the
 #: optimiser state and the allocator's slack (the paper-gpu preset needs ~15 GiB).
 MAX_STEP_BYTES = 64 * 2**30
-#: Seeds fit 32 bits, so that ``seed * 10 + stage`` (the loaders' seeds) is a valid torch and NumPy seed.
-MAX_SEED = 2**32 - 1
+# Seeds fit 32 bits (registration.defaults.MAX_SEED), so that the loaders' seeds are valid torch and NumPy seeds.
 
 
 @dataclass(frozen=True)
