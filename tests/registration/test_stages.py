@@ -6,6 +6,7 @@ from equivreg import InputError, register
 from equivreg.cloud import estimate_normals, point_spacing, principal_frames, relative_gap
 from equivreg.registration import defaults, pipeline, scoring, verification
 from equivreg.geometry import random_rotation, rotation_error_deg
+from equivreg.registration import descriptor_poses
 from equivreg.registration import alignment_score, feature_signed_axes, frame_rotations, polish, search_rotations, select, verify
 from equivreg.registration.defaults import MIN_GAP, SPIN_GAP, SPINS
 from equivreg.registration.hypotheses import axes_rotations
@@ -134,9 +135,14 @@ def test_search_finds_a_partial_overlap_that_the_frames_miss(monkeypatch):
     assert default.diagnostics.searched and search.diagnostics.hypothesis == "search" and _err(search.rotation, R) < 7.0
     # the same hypotheses; the default polishes the extra ones apart (pruned among themselves), so its pose differs a little
     assert _err(default.rotation, R) < 7.0 and _err(default.rotation, search.rotation) < 7.0
-    assert default.diagnostics.hypothesis == "search"  # named from the widened hypotheses, started from one of them
-    spread = search_rotations(principal_frames(src)[1], principal_frames(tgt)[1])
-    assert min(_err(np.array(default.diagnostics.global_rotation), S) for S in spread) < 1e-9
+    # named from the widened hypotheses and started from one of them: a search rotation or a descriptor pose
+    assert default.diagnostics.hypothesis in ("search", "descriptors")
+    start = np.array(default.diagnostics.global_rotation)
+    if default.diagnostics.hypothesis == "search":
+        spread = search_rotations(principal_frames(src)[1], principal_frames(tgt)[1])
+        assert min(_err(start, S) for S in spread) < 1e-9
+    else:
+        assert _err(start, R) < 30.0  # FPFH matches found the overlap themselves (coarsely: polished from there)
     for kwargs in ({"refine": "none"}, {"align": "features"}, {"align": "axes"}):  # only refined verify widens
         assert not register(src, tgt, model="init:tiny", **kwargs).diagnostics.searched
     assert register(src, tgt, model="init:tiny").to_dict()["searched"] is True
@@ -145,34 +151,39 @@ def test_search_finds_a_partial_overlap_that_the_frames_miss(monkeypatch):
     assert not frames.diagnostics.searched and _err(frames.rotation, R) > 30.0
 
 
-def test_widening_polishes_and_refines_each_hypothesis_once(monkeypatch):
-    """A poor fit widens inside ``verify``: the first hypotheses are polished (and refined) once,
-    then only the extra ones; all are ranked together, and the kept one is named in input order.
-    A good fit polishes nothing more."""
+def test_widening_polishes_each_hypothesis_once_and_refines_the_best(monkeypatch):
+    """A poor fit widens inside ``verify``: the first hypotheses are polished once, then only the
+    extra ones (the search rotations and the proposed poses); all are ranked together, the best few
+    refined once, and the kept one is named in input order. A good fit polishes nothing more."""
     src, tgt, R = _terrain_crops(5)
     frames = frame_rotations(*principal_frames(src), *principal_frames(tgt))
     spread = search_rotations(principal_frames(src)[1], principal_frames(tgt)[1])
-    f, m, j = len(frames), len(spread), 17
-    polished, refined, real = [], [], verification.polish
+    f, m = len(frames), len(spread)
+    polished, refined, proposed, real = [], [], [], verification.polish
     monkeypatch.setattr(verification, "polish", lambda s, t, rots, **kw: polished.append(len(rots)) or real(s, t, rots, **kw))
+    truth = np.eye(4)
+    truth[:3, :3], truth[:3, 3] = R, 0.3
 
-    def refine(poses):  # the extra ones' j-th is "refined" to the truth: it must win, and be named the j-th extra
+    def propose(s, t, normals):  # one full pose, the truth: it must win and be named after the search
+        proposed.append(len(s))
+        return truth[None]
+
+    def refine(poses):
         refined.append(len(poses))
-        poses = poses.copy()
-        if len(refined) == 2:
-            poses[j, :3, :3], poses[j, :3, 3] = R, 0.3
         return poses
 
-    v = verify(src, tgt, frames, refine=refine, widen=spread)
-    assert v.widened and polished == refined == [f, m] and len(v.rotations) == 2 * (f + m)
-    assert v.best == 2 * f + m + j and v.hypothesis == f + j and _err(v.rotations[v.best], R) < 1e-9
-    polished.clear(), refined.clear()
+    v = verify(src, tgt, frames, refine=refine, widen=spread, propose=propose)
+    assert v.widened and polished == [f, m + 1] and proposed and v.proposed == 1
+    assert len(refined) == 1 and 1 < refined[0] <= defaults.ICP_POSES and len(v.rotations) == refined[0]
+    assert v.hypothesis == f + m and np.allclose(v.start, truth) and _err(v.rotations[v.best], R) < 1.0
+    polished.clear(), refined.clear(), proposed.clear()
     a, b, _ = _noisy_pair(14)  # a good fit
     frames = frame_rotations(*principal_frames(a), *principal_frames(b))
-    v = verify(a, b, frames, refine=refine, widen=spread)
-    assert not v.widened and polished == refined == [len(frames)] and len(v.rotations) == 2 * len(frames)
-    with pytest.raises(ValueError, match="polished"):
-        verify(src, tgt, frames, steps=0, widen=spread)
+    v = verify(a, b, frames, refine=refine, widen=spread, propose=propose)
+    assert not v.widened and polished == [len(frames)] and refined and not proposed and v.proposed == 0
+    for kwargs in ({"widen": spread}, {"propose": propose}, {"refine": refine}):
+        with pytest.raises(ValueError, match="polished"):
+            verify(src, tgt, frames, steps=0, **kwargs)
 
 
 def test_features_choose_the_signs():
@@ -282,9 +293,9 @@ def test_align_is_checked():
         register(P, P, model="init:tiny", align="pca")
 
 
-def test_refine_icp_refines_every_polished_pose_and_compares_again(monkeypatch):
-    """``refine="icp"``: one ICP call on every point for the stack of polished poses; of the polished
-    and the refined poses the best fit is returned (the global estimate: its hypothesis unrefined)."""
+def test_refine_icp_refines_the_best_distinct_polished_poses_and_keeps_the_best(monkeypatch):
+    """``refine="icp"``: one ICP call on every point for the ``ICP_POSES`` best distinct polished poses
+    (the default's answer among them); the best fit of the refined poses is returned."""
     runs = []
 
     def recording_icp(source, target, transform):
@@ -298,17 +309,17 @@ def test_refine_icp_refines_every_polished_pose_and_compares_again(monkeypatch):
     tgt = tgt + [0.5, -0.2, 0.1]
     fast = register(src, tgt, model="init:tiny")
     res = register(src, tgt, model="init:tiny", refine="icp")
-    assert len(runs) == 1 and runs[0][0].shape == (5, 4, 4) and res.diagnostics.refine == "icp"
+    assert len(runs) == 1 and 1 < len(runs[0][0]) <= defaults.ICP_POSES and res.diagnostics.refine == "icp"
     starts, refined = runs[0]
-    assert any(np.allclose(T[:3, :3], fast.rotation) and np.allclose(T[:3, 3], fast.translation) for T in starts)
-    poses = np.r_[starts, refined]  # polished and refined poses compete
+    assert np.allclose(starts[0, :3, :3], fast.rotation) and np.allclose(starts[0, :3, 3], fast.translation)  # the best first
+    assert min(rotation_error_deg(torch.from_numpy(starts[1:, :3, :3]),
+                                  torch.from_numpy(starts[0, :3, :3]).expand(len(starts) - 1, 3, 3))) >= defaults.DISTINCT_DEG
     normals = (estimate_normals(src), estimate_normals(tgt))
-    fits = [alignment_score(src, tgt, T[:3, :3], T[:3, 3], normals=normals) for T in poses]
-    kept = next(k for k, T in enumerate(poses) if np.allclose(T[:3, :3], res.rotation) and np.allclose(T[:3, 3], res.translation))
+    fits = [alignment_score(src, tgt, T[:3, :3], T[:3, 3], normals=normals) for T in refined]
+    kept = next(k for k, T in enumerate(refined) if np.allclose(T[:3, :3], res.rotation) and np.allclose(T[:3, 3], res.translation))
     assert fits[kept] <= min(fits) / 0.97 and res.diagnostics.fit == pytest.approx(fits[kept])  # best, up to the tie rule
-    assert res.diagnostics.hypothesis == ("features" if kept % 5 == 0 else "axes")
     assert _err(res.rotation, R) < 0.5 and np.abs(res.translation - [0.5, -0.2, 0.1]).max() < 0.02
-    assert max(fits) > 2 * min(fits)  # the other sign choices converged elsewhere
+    assert max(fits) > 2 * min(fits)  # the other starts converged elsewhere
 
 
 def test_refine_is_checked():
@@ -391,3 +402,38 @@ def test_verify_uses_a_subset_of_big_clouds_and_stays_exact():
 def test_point_spacing_ignores_duplicated_points():
     P = asymmetric_cloud(500, seed=47)
     assert point_spacing(np.r_[P, P]) == pytest.approx(point_spacing(P), rel=0.3) and point_spacing(np.r_[P, P]) > 0
+
+
+def test_polish_keeps_the_truth_of_partial_crops(monkeypatch):
+    """Crops overlapping by about half: a trim of 0.9 alone pulls the true pose 3.7-4.8° off (the
+    parts the other crop lacks are matched too); the cap on match distances keeps it."""
+    src, tgt, R = _terrain_crops(6)
+    normals = estimate_normals(tgt)
+    kept = polish(src, tgt, R[None], translations=np.full((1, 3), 0.3), target_normals=normals)[0][0]
+    monkeypatch.setattr(defaults, "CAP_AFTER", 10**6)
+    drifted = polish(src, tgt, R[None], translations=np.full((1, 3), 0.3), target_normals=normals)[0][0]
+    assert _err(kept, R) < 0.5 < 2.0 < _err(drifted, R)
+
+
+def test_descriptor_poses_find_a_partial_overlap_and_rotate_with_the_clouds():
+    src, tgt, R = _terrain_crops(5)
+    G = _rotation(21)
+    T = descriptor_poses(src, tgt)
+    T_turned = descriptor_poses(src @ G.T, tgt @ G.T)
+    assert 1 <= len(T) <= defaults.DESCRIPTOR_POSES and _err(T[0, :3, :3], R) < 30.0
+    assert _err(T_turned[0, :3, :3], G @ R @ G.T) < 30.0  # found again when both clouds turn (close, not exact: normals' signs)
+    assert len(descriptor_poses(src[:2], tgt[:2])) == 0  # too few matches: no pose
+
+
+def test_farthest_point_sampling_picks_from_a_strided_pool(monkeypatch):
+    """Clouds over FPS_POOL points are sampled from every ⌈N / FPS_POOL⌉-th point (FPS costs N · n)."""
+    from equivreg.registration.encode import _sample
+    from equivreg.registration.inputs import Cloud
+    from equivreg.registration.options import Sampling
+
+    P = asymmetric_cloud(1000, seed=3)
+    monkeypatch.setattr(defaults, "FPS_POOL", 100)
+    picked = _sample(Cloud(P, None), 50, Sampling.FPS, np.random.default_rng(0))
+    assert len(picked.points) == 50
+    rows = [int(np.flatnonzero((P == p).all(axis=1))[0]) for p in picked.points]
+    assert all(r % 10 == 0 for r in rows) and len(set(rows)) == 50

@@ -18,9 +18,9 @@ Parameters of the classical methods are set once from the target's point spacing
 ``equivreg``        ``register``'s default (batched, one forward pass per point count): the feature
                     alignment and the principal-frame hypotheses, each polished by 5 point-to-plane
                     steps on up to 1024 points of each cloud, the best fit kept (and the
-                    ``equivreg(search)`` set too where that fit is poor)
-``equivreg+icp``    ``register(refine="icp")``: ``equivreg``'s polished poses refined by point-to-plane
-                    ICP on every point (threshold 3 d̄), compared again
+                    ``equivreg(search)`` set and FPFH-RANSAC poses too where that fit is poor)
+``equivreg+icp``    ``register(refine="icp")``: ``equivreg``'s 4 best distinct polished poses refined
+                    by point-to-plane ICP (small_gicp) on every point (threshold 3 d̄), compared again
 ``equivreg(verify)`` the same hypotheses unrefined, the best point-distance fit kept (closed form)
 ``equivreg(search)`` ``register(align="search")``: ``equivreg`` with 128 more hypotheses spread over
                     all rotations (polished the same way)
@@ -38,8 +38,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..cloud import point_spacing, principal_frames
-from ..registration.refine import icp, refine_icp
+from ..cloud import open3d_cloud, point_spacing, principal_frames
+from ..registration import defaults
+from ..registration.correspondence import fpfh
 
 __all__ = ["Method", "METHODS", "DEFAULT_METHODS", "Estimates", "run_method"]
 
@@ -68,16 +69,31 @@ def _per_pair(fn: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> Callable[[S
     return lambda pairs, opts: [fn(s, t) for s, t in pairs]
 
 
+def open3d_icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, *, method: str = "point-to-plane",
+               threshold: float | None = None, max_iterations: int = defaults.ICP_MAX_ITERATIONS) -> np.ndarray:
+    """Open3D's ICP from ``init`` (4x4, default identity), threshold ``ICP_THRESHOLD`` d̄ unless given: the baselines' ICP."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    d = point_spacing(target)
+    thr = defaults.ICP_THRESHOLD * d if threshold is None else threshold
+    est = reg.TransformationEstimationPointToPlane() if method == "point-to-plane" else reg.TransformationEstimationPointToPoint()
+    src, tgt = open3d_cloud(source, d), open3d_cloud(target, d, normals=method == "point-to-plane")
+    start = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
+    return np.asarray(reg.registration_icp(src, tgt, thr, start, est, reg.ICPConvergenceCriteria(max_iteration=max_iterations)).transformation)
+
+
 def _icp_from_identity(method: str) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-    return lambda s, t: icp(s, t, None, method=method, threshold=0.5 * _rms(t), max_iterations=100)
+    return lambda s, t: open3d_icp(s, t, None, method=method, threshold=0.5 * _rms(t), max_iterations=100)
 
 
 def _fpfh(points: np.ndarray, d: float):
+    """An Open3D cloud with normals and its FPFH feature (the parameters of ``register``'s descriptor poses)."""
     import open3d as o3d
 
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
-    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4.0 * d, max_nn=30))
-    feat = o3d.pipelines.registration.compute_fpfh_feature(pc, o3d.geometry.KDTreeSearchParamHybrid(radius=10.0 * d, max_nn=100))
+    pc = open3d_cloud(points, d, normals=True)
+    feat = o3d.pipelines.registration.Feature()
+    feat.data = np.ascontiguousarray(fpfh(points, d, np.asarray(pc.normals)).T)
     return pc, feat
 
 
@@ -136,7 +152,7 @@ def _equivreg_icp(pairs: Sequence[Pair], opts: dict) -> Estimates:
 
 
 def _then_icp(fn: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-    return lambda s, t: refine_icp(s, t, fn(s, t))
+    return lambda s, t: open3d_icp(s, t, fn(s, t))
 
 
 METHODS: dict[str, Method] = {

@@ -6,9 +6,10 @@ Where each stage lives (:func:`register_many` runs them in this order, ``pipelin
 ``inputs``        what a user may pass (paths, arrays, tensors, Open3D, trimesh) -> validated clouds
 ``encode``        subsampling and batched encoding of the learned features ``Q``
 ``hypotheses``    global rotation hypotheses (features, principal frames, a search over SO(3))
-``refine``        local refinement: a batched point-to-plane polish, Open3D ICP
+``correspondence`` global poses from local descriptors (FPFH matches, a batched RANSAC)
+``refine``        local refinement: a batched point-to-plane polish, ICP (small_gicp)
 ``scoring``       how well a pose fits; ranking; the runner-up (ambiguity)
-``verification`` refine every hypothesis, rank, widen the search on a poor fit
+``verification``  refine every hypothesis, rank, widen the search on a poor fit
 ``evaluation``    ``evaluate(source, target, T)``: Open3D's fitness and inlier RMSE
 ``result``        :class:`RegistrationResult` with typed :class:`Diagnostics`
 ``options``       :class:`RegistrationOptions` (frozen, validated; enums :class:`Align`, :class:`Refine`...)
@@ -28,6 +29,7 @@ _LAZY = {
     "Evaluation": ".evaluation", "evaluate": ".evaluation",
     "Hypotheses": ".hypotheses", "feature_signed_axes": ".hypotheses", "frame_rotations": ".hypotheses",
     "pair_hypotheses": ".hypotheses", "search_rotations": ".hypotheses",
+    "descriptor_poses": ".correspondence", "fpfh": ".correspondence",
     "Cloud": ".inputs", "CloudLike": ".inputs", "as_cloud": ".inputs", "as_points": ".inputs",
     "Align": ".options", "Precision": ".options", "Refine": ".options", "RegistrationOptions": ".options", "Sampling": ".options",
     "register": ".pipeline", "register_many": ".pipeline",
@@ -40,7 +42,7 @@ _LAZY = {
 __all__ = [
     "Align", "Cloud", "CloudLike", "Diagnostics", "Evaluation", "Hypotheses", "Precision", "Refine", "RegistrationOptions",
     "RegistrationResult", "RunnerUp", "Sampling", "Verified", "alignment_score", "as_cloud", "as_points", "defaults",
-    "evaluate", "feature_signed_axes", "frame_rotations", "icp", "polish", "pair_hypotheses", "rank", "refine_icp", "register",
+    "descriptor_poses", "evaluate", "fpfh", "feature_signed_axes", "frame_rotations", "icp", "polish", "pair_hypotheses", "rank", "refine_icp", "register",
     "register_many", "search_rotations", "select", "verify",
 ]
 

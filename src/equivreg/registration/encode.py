@@ -39,7 +39,11 @@ def _sample(cloud: Cloud, n: int | None, sampling: Sampling, rng: np.random.Gene
     """``n`` points of ``cloud`` (with their normals) by ``sampling``; all of them for ``None``."""
     if n is None:
         return cloud
-    idx = farthest_point_indices(cloud.points, n) if sampling is Sampling.FPS else random_indices(len(cloud.points), n, rng)
+    if sampling is Sampling.FPS:  # from every ⌈N / FPS_POOL⌉-th point: FPS costs N · n
+        pool = np.arange(0, len(cloud.points), -(-len(cloud.points) // defaults.FPS_POOL))
+        idx = pool[farthest_point_indices(cloud.points[pool], n)]
+    else:
+        idx = random_indices(len(cloud.points), n, rng)
     return Cloud(cloud.points[idx], None if cloud.normals is None else cloud.normals[idx])
 
 

@@ -17,6 +17,7 @@ from ..cloud import principal_frames
 from ..errors import InputError
 from ..models import EquivRegModel, load_model
 from . import defaults
+from .correspondence import descriptor_poses
 from .encode import Sampled, encode, sample
 from .evaluation import evaluate
 from .hypotheses import Hypotheses, pair_hypotheses
@@ -69,8 +70,9 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
         src, tgt = sampled.verified_on[a], sampled.verified_on[b]
         icp = (lambda poses: refine_icp(inputs[a].points, inputs[b].points, poses)) if options.refine is Refine.ICP else None
         steps = 0 if options.refine is Refine.NONE else defaults.POLISH_STEPS
+        propose = None if found.widen is None else (lambda s, t, n: descriptor_poses(s, t, normals=n, seed=options.seed))
         verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp, widen=found.widen,
-                          normals=(src.normals, tgt.normals))
+                          propose=propose, normals=(src.normals, tgt.normals))
         return found, verified
 
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
@@ -88,14 +90,13 @@ def _result(i: int, found: Hypotheses, verified: Verified, sampled: Sampled, inp
     """Pair ``i``'s :class:`RegistrationResult` from its verification."""
     slot_a, slot_b = sampled.pair_slots[i]
     a, b = sampled.slot_input[slot_a], sampled.slot_input[slot_b]
-    names = found.names + (["search"] * len(found.widen) if verified.widened else [])
-    kept = np.concatenate([found.rotations, found.widen])[verified.hypothesis] if verified.widened else found.rotations[verified.hypothesis]
-    c_src, c_tgt = inputs[a].points.mean(axis=0), inputs[b].points.mean(axis=0)  # of every point
-    if options.refine is Refine.NONE:
-        R, t, before = kept, c_tgt - kept @ c_src, (None, None)
+    names = found.names + (["search"] * len(found.widen) + ["descriptors"] * verified.proposed if verified.widened else [])
+    if options.refine is Refine.NONE:  # the hypothesis itself, centroids of every point aligned
+        kept = found.rotations[verified.hypothesis]
+        R, t, before = kept, inputs[b].points.mean(axis=0) - kept @ inputs[a].points.mean(axis=0), (None, None)
     else:  # the global estimate is the kept hypothesis before its refinement
         R, t = verified.rotations[verified.best].copy(), verified.translations[verified.best].copy()
-        before = (kept, c_tgt - kept @ c_src)
+        before = (verified.start[:3, :3].copy(), verified.start[:3, 3].copy())
     runner = verified.runner_up
     diagnostics = Diagnostics(model=model_name, points=(len(sampled.clouds[slot_a][0]), len(sampled.clouds[slot_b][0])),
                               votes=(len(sampled.clouds[slot_a]), len(sampled.clouds[slot_b])), align=options.align,

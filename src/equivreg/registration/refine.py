@@ -1,5 +1,5 @@
 """Local refinement of global estimates: a batched point-to-plane polish of many poses at once, and
-Open3D's ICP on every point.
+ICP on the whole clouds (small_gicp: multi-threaded C++).
 
 Both take starting poses and return refined ones; neither decides which pose is right (that is
 :mod:`~equivreg.registration.scoring`'s).
@@ -13,8 +13,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from ..cloud import open3d_cloud, point_spacing
+from ..cloud import point_spacing
 from . import defaults
+from .scoring import strided
 
 __all__ = ["Refiner", "polish", "icp", "refine_icp", "poses"]
 
@@ -29,13 +30,16 @@ def poses(rotations: np.ndarray, translations: np.ndarray) -> np.ndarray:
     return T
 
 
-def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *,
-           target_normals: np.ndarray, steps: int = defaults.POLISH_STEPS, trim: float = defaults.TRIM) -> tuple[np.ndarray, np.ndarray]:
+def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, target_normals: np.ndarray,
+           translations: np.ndarray | None = None, steps: int = defaults.POLISH_STEPS,
+           trim: float = defaults.TRIM) -> tuple[np.ndarray, np.ndarray]:
     """``steps`` Gauss-Newton steps of trimmed point-to-plane ICP for ``K`` poses at once.
 
-    ``rotations`` ``[K, 3, 3]``, each started with the centroids aligned; each step
+    ``rotations`` ``[K, 3, 3]``, each started with ``translations`` ``[K, 3]`` (default: the
+    centroids aligned); each step
     matches every moved source point to its nearest target point, keeps the closest ``trim``
-    fraction and solves the linearised point-to-plane least squares (about the target's centroid,
+    fraction — from step ``CAP_AFTER`` on only those within ``MATCH_CAP`` target point spacings
+    (partial overlap) — and solves the linearised point-to-plane least squares (about the target's centroid,
     so the result is equivariant to rotating and shifting either cloud). Returns the refined
     ``[K, 3, 3]`` rotations and ``[K, 3]`` translations, ``target ≈ source @ R.T + t``.
 
@@ -50,8 +54,12 @@ def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *,
     rotations = np.array(rotations, dtype=np.float64)  # [K, 3, 3], a copy: refined in place
     centre = target.mean(axis=0)
     tgt = target - centre  # [M, 3], centred: the linearisation's origin
-    shift = -np.einsum("kij,j->ki", rotations, source.mean(axis=0))  # [K, 3], in centred coordinates
+    if translations is None:  # [K, 3], in centred coordinates
+        shift = -np.einsum("kij,j->ki", rotations, source.mean(axis=0))
+    else:
+        shift = np.array(translations, dtype=np.float64).reshape(-1, 3) - centre
     tree = cKDTree(tgt)
+    cap = defaults.MATCH_CAP * point_spacing(tgt)
     n = len(source)
     keep = max(1, int(trim * n))
     active = np.arange(len(rotations))  # the poses still refined
@@ -61,6 +69,8 @@ def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *,
         dist, idx = tree.query(moved.reshape(-1, 3))
         dist, idx = dist.reshape(k, n), idx.reshape(k, n)
         near = dist <= np.partition(dist, keep - 1, axis=1)[:, keep - 1 : keep]  # [k, N] the trimmed matches
+        if i >= defaults.CAP_AFTER:  # close to a fit: matches beyond the cap are parts the other cloud lacks
+            near &= dist <= cap
         if i == defaults.PRUNE_AFTER and k > 1:  # poses already far worse than the best are left where they are
             fit = (dist * near).sum(axis=1) / near.sum(axis=1)
             good = fit <= defaults.PRUNE_RATIO * fit.min()
@@ -77,34 +87,41 @@ def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *,
     return rotations, shift + centre
 
 
-def icp(
-    source: np.ndarray,
-    target: np.ndarray,
-    init: np.ndarray | None = None,
-    *,
-    method: str = "point-to-plane",
-    threshold: float | None = None,
-    max_iterations: int = defaults.ICP_MAX_ITERATIONS,
-) -> np.ndarray:
-    """ICP (Open3D) from ``init`` (4x4, default identity): the refined 4x4 transform, target ≈ T·source.
+def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, *, method: str = "point-to-plane",
+        threshold: float | None = None, max_iterations: int = defaults.ICP_MAX_ITERATIONS,
+        max_points: int = defaults.ICP_POINTS) -> np.ndarray:
+    """ICP (small_gicp, on every core) from ``init`` (4x4, default identity): the refined 4x4 transform,
+    target ≈ T·source.
 
-    ``init`` may be a stack ``[K, 4, 4]`` of starts: the clouds, the target's normals and the
-    threshold are prepared once and each start is refined (the result is ``[K, 4, 4]``).
-    ``threshold`` (the correspondence distance) defaults to ``ICP_THRESHOLD`` d̄ of the target
-    (:func:`~equivreg.cloud.point_spacing`).
+    ``init`` may be a stack ``[K, 4, 4]`` of starts: the clouds, the target's normals and k-d tree
+    are prepared once and each start is refined (the result is ``[K, 4, 4]``). ``threshold`` (the
+    correspondence distance) defaults to ``ICP_THRESHOLD`` d̄ of the target
+    (:func:`~equivreg.cloud.point_spacing`). Clouds over ``max_points`` use every
+    ``⌈N / max_points⌉``-th point. ``method``: ``"point-to-plane"`` or ``"point-to-point"``.
+
+    >>> d = np.random.default_rng(0).normal(size=(3000, 3)); P = d / np.linalg.norm(d, axis=1, keepdims=True) * [3, 2, 1]
+    >>> T0 = np.eye(4); T0[:3, :3], T0[:3, 3] = Rotation.from_rotvec([0.03, 0.0, 0.0]).as_matrix(), 0.97  # near the truth
+    >>> T = icp(P, P + 1.0, T0)
+    >>> bool(np.allclose(T[:3, :3], np.eye(3), atol=1e-4)), bool(np.allclose(T[:3, 3], 1.0, atol=1e-4))
+    (True, True)
     """
-    import open3d as o3d
+    import small_gicp
+    import torch
 
-    reg = o3d.pipelines.registration
-    d = point_spacing(target)
-    thr = defaults.ICP_THRESHOLD * d if threshold is None else threshold
-    est = reg.TransformationEstimationPointToPlane() if method == "point-to-plane" else reg.TransformationEstimationPointToPoint()
-    src, tgt = open3d_cloud(source, d), open3d_cloud(target, d, normals=method == "point-to-plane")
+    kinds = {"point-to-plane": "PLANE_ICP", "point-to-point": "ICP"}
+    if method not in kinds:
+        raise ValueError(f"method must be one of {', '.join(kinds)}, got {method!r}")
+    threads = torch.get_num_threads()
+    src, tgt = (np.ascontiguousarray(strided(c, len(c), max_points), dtype=np.float64) for c in (source, target))
+    thr = defaults.ICP_THRESHOLD * point_spacing(target) if threshold is None else threshold
+    tgt_cloud, src_cloud = small_gicp.PointCloud(tgt), small_gicp.PointCloud(src)
+    tree = small_gicp.KdTree(tgt_cloud, num_threads=threads)
+    if method == "point-to-plane":
+        small_gicp.estimate_normals(tgt_cloud, tree, num_neighbors=defaults.ICP_NORMAL_NEIGHBOURS, num_threads=threads)
     starts = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
-    out = [
-        np.asarray(reg.registration_icp(src, tgt, thr, T0, est, reg.ICPConvergenceCriteria(max_iteration=max_iterations)).transformation)
-        for T0 in starts.reshape(-1, 4, 4)
-    ]
+    out = [small_gicp.align(tgt_cloud, src_cloud, tree, init_T_target_source=T0, registration_type=kinds[method],
+                            max_correspondence_distance=thr, num_threads=threads, max_iterations=max_iterations).T_target_source
+           for T0 in starts.reshape(-1, 4, 4)]
     return np.stack(out).reshape(starts.shape)
 
 

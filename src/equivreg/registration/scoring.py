@@ -107,8 +107,12 @@ class Verified:
     #: distances broke a tie); near 1 means another pose fits as well (a symmetric shape: the
     #: rotation is ambiguous). ``None`` when every pose agrees with the kept one.
     runner_up: tuple[float, float] | None
-    #: whether ``verify``'s ``widen`` rotations were polished and ranked too (a poor fit).
+    #: whether ``verify``'s ``widen`` rotations (and ``propose`` poses) were polished and ranked too (a poor fit).
     widened: bool = False
+    #: how many poses ``verify``'s ``propose`` added (they follow ``rotations`` and ``widen``).
+    proposed: int = 0
+    #: ``[4, 4]``: the kept hypothesis as it started, before any refinement (``None`` from :func:`rank`).
+    start: np.ndarray | None = None
 
 
 def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray, *,

@@ -3,33 +3,42 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
+import torch
 
 from ..cloud import estimate_normals, point_spacing
+from ..geometry import rotation_error_deg
 from . import defaults
 from .refine import Refiner, polish, poses
 from .scoring import Verified, rank, scored_points, strided
 
-__all__ = ["verify"]
+__all__ = ["verify", "Proposer"]
+
+
+#: More poses ``[J, 4, 4]`` from the two scored clouds and their normals (e.g. :func:`~equivreg.registration.descriptor_poses`).
+Proposer = Callable[[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]], np.ndarray]
 
 
 def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, steps: int = defaults.POLISH_STEPS,
            max_points: int = defaults.SCORE_POINTS, refine: Refiner | None = None, widen: np.ndarray | None = None,
-           normals: tuple[np.ndarray | None, np.ndarray | None] | None = None) -> Verified:
+           propose: Proposer | None = None, normals: tuple[np.ndarray | None, np.ndarray | None] | None = None) -> Verified:
     """Check the hypotheses ``rotations`` ``[K, 3, 3]`` (centroids aligned) on two clouds and keep the best.
 
     With ``steps > 0`` every hypothesis is first refined by :func:`~equivreg.registration.refine.polish`
     and scored by point-to-plane distances, point distances breaking ties (``TIE_RATIO``); with
-    ``steps=0`` the hypotheses are scored as they are, by point distances. ``refine`` (with ``steps > 0``;
-    e.g. ICP on every point) refines the polished poses further, and the polished and refined poses
-    are ranked together, so it cannot make the kept fit worse. ``widen`` (with ``steps > 0``; e.g.
-    :func:`~equivreg.registration.hypotheses.search_rotations`): more rotations ``[M, 3, 3]``, polished
-    (and refined) and ranked with the rest only when even the kept fit exceeds ``SEARCH_FIT`` of the
-    target's point spacings (every hypothesis missed, as on a partial scan); :attr:`Verified.widened`
-    says whether they were, and :attr:`Verified.hypothesis` counts them after ``rotations``. Clouds
-    larger than ``max_points`` are used at every ``⌈N / max_points⌉``-th point. ``normals``: of each
-    cloud, ``[N, 3]`` unit vectors where the input had them (``None``: estimated).
+    ``steps=0`` the hypotheses are scored as they are, by point distances. ``widen`` (with ``steps > 0``;
+    e.g. :func:`~equivreg.registration.hypotheses.search_rotations`): more rotations ``[M, 3, 3]``, and
+    ``propose``: more full poses from the clouds (e.g. FPFH matches), both polished and ranked with the
+    rest only when even the kept fit exceeds ``SEARCH_FIT`` of the target's point spacings (every
+    hypothesis missed, as on a partial scan); :attr:`Verified.widened` says whether they were, and
+    :attr:`Verified.hypothesis` counts them after ``rotations`` (``widen``, then the proposals).
+    ``refine`` (with ``steps > 0``; e.g. ICP on every point) refines the ``ICP_POSES`` best distinct
+    polished poses further, and the best of those is kept (on a 3DMatch pair the polished pose fitted
+    the 1024 scored points better at 7.4° off than ICP's on all 19k at 1.5°). Clouds larger
+    than ``max_points`` are used at every ``⌈N / max_points⌉``-th point. ``normals``: of each cloud,
+    ``[N, 3]`` unit vectors where the input had them (``None``: estimated).
 
     >>> rng = np.random.default_rng(0); src = rng.normal(size=(300, 3)) * [3, 2, 1]
     >>> R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
@@ -48,27 +57,47 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     src, tgt = scored_points(source, max_points), scored_points(target, max_points)
     if steps <= 0:
-        if refine is not None or widen is not None:
-            raise ValueError("refine and widen need polished poses (steps > 0)")
+        if refine is not None or widen is not None or propose is not None:
+            raise ValueError("refine, widen and propose need polished poses (steps > 0)")
         translations = target.mean(axis=0) - np.einsum("kij,j->ki", rotations, source.mean(axis=0))
-        return rank(src, tgt, rotations, translations, max_points=max_points)
+        ranked = rank(src, tgt, rotations, translations, max_points=max_points)
+        return dataclasses.replace(ranked, start=poses(rotations[ranked.best : ranked.best + 1], translations[ranked.best : ranked.best + 1])[0])
     scored_normals = tuple(estimate_normals(pts) if n is None else strided(n, len(full), max_points)
                            for pts, n, full in zip((src, tgt), normals or (None, None), (source, target)))
-
-    def prepared(rots: np.ndarray, first: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The polished (and refined) poses of ``rots`` ``[k, 3, 3]``, ``[k, 3]``, and the input each came from."""
-        R, t = polish(src, tgt, rots, target_normals=scored_normals[1], steps=steps)
-        origin = first + np.arange(len(rots))
-        if refine is not None:
-            refined = refine(poses(R, t))
-            R, t, origin = np.r_[R, refined[:, :3, :3]], np.r_[t, refined[:, :3, 3]], np.r_[origin, origin]
-        return R, t, origin
-
-    R, t, origin = prepared(rotations, 0)
+    starts = poses(rotations, tgt.mean(axis=0) - np.einsum("kij,j->ki", rotations, src.mean(axis=0)))
+    R, t = polish(src, tgt, starts[:, :3, :3], translations=starts[:, :3, 3], target_normals=scored_normals[1], steps=steps)
     ranked = rank(src, tgt, R, t, normals=scored_normals, max_points=max_points)
-    widened = widen is not None and len(widen) > 0 and ranked.scores[ranked.best] > defaults.SEARCH_FIT * point_spacing(tgt)
-    if widened:  # a poor fit: the extra rotations too, ranked with the poses already polished
-        R2, t2, origin2 = prepared(np.asarray(widen, dtype=np.float64).reshape(-1, 3, 3), len(rotations))
-        R, t, origin = np.r_[R, R2], np.r_[t, t2], np.r_[origin, origin2]
+    spacing = point_spacing(tgt)
+    widened = (widen is not None or propose is not None) and ranked.scores[ranked.best] > defaults.SEARCH_FIT * spacing
+    proposed = 0
+    if widened:  # a poor fit: the extra hypotheses too, ranked with the poses already polished
+        more = [] if widen is None else [poses(w, tgt.mean(axis=0) - np.einsum("kij,j->ki", w, src.mean(axis=0)))
+                                         for w in [np.asarray(widen, dtype=np.float64).reshape(-1, 3, 3)]]
+        found = propose(src, tgt, scored_normals) if propose is not None else np.zeros((0, 4, 4))
+        proposed = len(found)
+        extra = np.concatenate(more + [found]).reshape(-1, 4, 4)
+        R2, t2 = polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1], steps=steps)
+        starts, R, t = np.r_[starts, extra], np.r_[R, R2], np.r_[t, t2]
         ranked = rank(src, tgt, R, t, normals=scored_normals, max_points=max_points)
-    return dataclasses.replace(ranked, hypothesis=int(origin[ranked.best]), widened=widened)
+    origin = np.arange(len(R))
+    if refine is not None:
+        top = _best_distinct(ranked, defaults.ICP_POSES, defaults.ICP_THRESHOLD * spacing)
+        refined = refine(poses(R[top], t[top]))  # on the whole clouds: judged among themselves, not against
+        R, t, origin = refined[:, :3, :3], refined[:, :3, 3], top  # poses that fit only the scored subsample better
+        ranked = rank(src, tgt, R, t, normals=scored_normals, max_points=max_points)
+    kept = int(origin[ranked.best])
+    return dataclasses.replace(ranked, hypothesis=kept, widened=widened, proposed=proposed, start=starts[kept])
+
+
+def _best_distinct(ranked: Verified, count: int, shift: float) -> np.ndarray:
+    """Indices of up to ``count`` best-scored poses, each at least ``DISTINCT_DEG`` or ``shift`` from the others."""
+    rotations = torch.from_numpy(ranked.rotations)
+    chosen: list[int] = []
+    for k in np.argsort(ranked.scores, kind="stable"):
+        angles = rotation_error_deg(rotations[chosen], rotations[k].expand(len(chosen), 3, 3)).numpy()
+        shifts = np.linalg.norm(ranked.translations[chosen] - ranked.translations[k], axis=1)
+        if ((angles >= defaults.DISTINCT_DEG) | (shifts > shift)).all():
+            chosen.append(int(k))
+            if len(chosen) == count:
+                break
+    return np.array(chosen, dtype=int)
