@@ -1,14 +1,16 @@
 """Time and peak memory of one registration against cloud size, equivreg beside FPFH-RANSAC.
 
     .venv/bin/python benchmarks/bench_scale.py [--sizes 10000,100000,1000000] [--methods equivreg,fpfh-ransac]
-                                               [--repeats 3] [--json OUT]
+                                               [--repeats 3] [--baseline-max 100000] [--json OUT]
 
 Each pair: two independent samples of ``--sizes`` points of one embedded procedural shape (the
 ``box-stack`` family: no data needed), the target turned by a random rotation of up to 180° and
 shifted. Every (method, size) runs ``--repeats`` times, each in a fresh process, so that its peak
 resident memory (``ru_maxrss``) is its own; the table gives the median seconds of the registration
 alone (sampling the shape excluded), the largest peak, the process' memory before registering
-(Python, torch, the clouds) and the median rotation error.
+(Python, torch, the clouds) and the median rotation error. Methods other than equivreg run only up to
+``--baseline-max`` points (FPFH-RANSAC on 100k points took ~50 s; at 1M it would take many minutes):
+larger sizes print ``skipped``.
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ def main() -> None:
     parser.add_argument("--sizes", default="10000,100000,1000000")
     parser.add_argument("--methods", default="equivreg,fpfh-ransac")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--baseline-max", type=int, default=100_000)
     parser.add_argument("--json")
     parser.add_argument("--one", nargs=2, metavar=("METHOD", "SIZE"), help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -79,6 +82,9 @@ def main() -> None:
     print(f"{'method':<14} {'points':>9} {'seconds':>8} {'peak MB':>8} {'start MB':>8} {'error':>7}")
     for n in (int(s) for s in args.sizes.split(",")):
         for method in args.methods.split(","):
+            if not method.startswith("equivreg") and n > args.baseline_max:
+                print(f"{method:<14} {n:>9}  skipped (over --baseline-max {args.baseline_max})", flush=True)
+                continue
             runs = [json.loads(subprocess.run([sys.executable, __file__, "--one", method, str(n)], check=True,
                                               capture_output=True, text=True).stdout.splitlines()[-1])
                     for _ in range(args.repeats)]
