@@ -32,11 +32,11 @@ def poses(rotations: np.ndarray, translations: np.ndarray) -> np.ndarray:
 
 def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, target_normals: np.ndarray,
            translations: np.ndarray | None = None, steps: int = defaults.POLISH_STEPS,
-           trim: float = defaults.TRIM) -> tuple[np.ndarray, np.ndarray]:
+           trim: float = defaults.TRIM, spacing: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``steps`` Gauss-Newton steps of trimmed point-to-plane ICP for ``K`` poses at once.
 
     ``rotations`` ``[K, 3, 3]``, each started with ``translations`` ``[K, 3]`` (default: the
-    centroids aligned); each step
+    centroids aligned; ``spacing``: the target's :func:`~equivreg.cloud.point_spacing`, when known); each step
     matches every moved source point to its nearest target point, keeps the closest ``trim``
     fraction — from step ``CAP_AFTER`` on only those within ``MATCH_CAP`` target point spacings
     (partial overlap) — and solves the linearised point-to-plane least squares (about the target's centroid,
@@ -59,7 +59,7 @@ def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, tar
     else:
         shift = np.array(translations, dtype=np.float64).reshape(-1, 3) - centre
     tree = cKDTree(tgt)
-    cap = defaults.MATCH_CAP * point_spacing(tgt)
+    cap = defaults.MATCH_CAP * (point_spacing(tgt) if spacing is None else spacing)
     n = len(source)
     keep = max(1, int(trim * n))
     active = np.arange(len(rotations))  # the poses still refined

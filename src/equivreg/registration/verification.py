@@ -64,10 +64,11 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         return dataclasses.replace(ranked, start=poses(rotations[ranked.best : ranked.best + 1], translations[ranked.best : ranked.best + 1])[0])
     scored_normals = tuple(estimate_normals(pts) if n is None else strided(n, len(full), max_points)
                            for pts, n, full in zip((src, tgt), normals or (None, None), (source, target)))
-    starts = poses(rotations, tgt.mean(axis=0) - np.einsum("kij,j->ki", rotations, src.mean(axis=0)))
-    R, t = polish(src, tgt, starts[:, :3, :3], translations=starts[:, :3, 3], target_normals=scored_normals[1], steps=steps)
-    ranked = rank(src, tgt, R, t, normals=scored_normals, max_points=max_points)
     spacing = point_spacing(tgt)
+    starts = poses(rotations, tgt.mean(axis=0) - np.einsum("kij,j->ki", rotations, src.mean(axis=0)))
+    R, t = polish(src, tgt, starts[:, :3, :3], translations=starts[:, :3, 3], target_normals=scored_normals[1], steps=steps,
+                  spacing=spacing)
+    ranked = rank(src, tgt, R, t, normals=scored_normals, max_points=max_points)
     widened = (widen is not None or propose is not None) and ranked.scores[ranked.best] > defaults.SEARCH_FIT * spacing
     proposed = 0
     if widened:  # a poor fit: the extra hypotheses too, ranked with the poses already polished
@@ -76,7 +77,8 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         found = propose(src, tgt, scored_normals) if propose is not None else np.zeros((0, 4, 4))
         proposed = len(found)
         extra = np.concatenate(more + [found]).reshape(-1, 4, 4)
-        R2, t2 = polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1], steps=steps)
+        R2, t2 = polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1], steps=steps,
+                        spacing=spacing)
         starts, R, t = np.r_[starts, extra], np.r_[R, R2], np.r_[t, t2]
         ranked = rank(src, tgt, R, t, normals=scored_normals, max_points=max_points)
     origin = np.arange(len(R))
