@@ -6,7 +6,7 @@
 Each pair: two independent samples of ``--sizes`` points of one embedded procedural shape (the
 ``box-stack`` family: no data needed), the target turned by a random rotation of up to 180° and
 shifted. Every (method, size) runs ``--repeats`` times, each in a fresh process, so that its peak
-resident memory (``ru_maxrss``) is its own; the table gives the median seconds of the registration
+resident memory (``ru_maxrss``, Linux: KiB) is its own; the table gives the median seconds of the registration
 alone (sampling the shape excluded), the largest peak, the process' memory before registering
 (Python, torch, the clouds) and the median rotation error. Methods other than equivreg run only up to
 ``--baseline-max`` points (FPFH-RANSAC on 100k points took ~50 s; at 1M it would take many minutes):
@@ -48,22 +48,33 @@ def _one(method: str, n: int) -> dict[str, float]:
     import torch
 
     src, tgt, R, _ = _pair(n)
-    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     warnings.simplefilter("ignore")
-    if method not in METHODS and not method.startswith("equivreg"):
-        raise SystemExit(f"unknown method {method!r}")
+    if method not in METHODS:
+        raise SystemExit(f"unknown method {method!r}: choose from {', '.join(METHODS)}")
     if method.startswith("equivreg"):
         from equivreg import register
+        from equivreg.models import load_model
 
+        model = load_model(None)  # loading the weights is not the registration's time
+        base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         start = time.perf_counter()
-        T = register(src, tgt, refine="icp" if method == "equivreg+icp" else "fast").transformation
+        T = register(src, tgt, model=model, refine="icp" if method == "equivreg+icp" else "fast").transformation
     else:
+        base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         start = time.perf_counter()
         T = run_method(method, [(src, tgt)], {"seed": 0})[0].transforms[0]
     seconds = time.perf_counter() - start
     err = float(rotation_error_deg(torch.from_numpy(T[None, :3, :3]), torch.from_numpy(R[None]))[0])
     return {"seconds": seconds, "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "base_mb": base,
             "rotation_error_deg": err}
+
+
+def _child(method: str, n: int) -> dict[str, float]:
+    """One measurement in a fresh process (its stderr shown if it fails)."""
+    done = subprocess.run([sys.executable, __file__, "--one", method, str(n)], capture_output=True, text=True)
+    if done.returncode:
+        raise SystemExit(f"{method} at {n} points failed:\n{done.stderr}")
+    return json.loads(done.stdout.splitlines()[-1])
 
 
 def main() -> None:
@@ -85,9 +96,7 @@ def main() -> None:
             if not method.startswith("equivreg") and n > args.baseline_max:
                 print(f"{method:<14} {n:>9}  skipped (over --baseline-max {args.baseline_max})", flush=True)
                 continue
-            runs = [json.loads(subprocess.run([sys.executable, __file__, "--one", method, str(n)], check=True,
-                                              capture_output=True, text=True).stdout.splitlines()[-1])
-                    for _ in range(args.repeats)]
+            runs = [_child(method, n) for _ in range(args.repeats)]
             row = {"method": method, "points": n, "seconds": float(np.median([r["seconds"] for r in runs])),
                    "peak_mb": max(r["peak_mb"] for r in runs), "base_mb": float(np.median([r["base_mb"] for r in runs])),
                    "rotation_error_deg": float(np.median([r["rotation_error_deg"] for r in runs])), "repeats": args.repeats}

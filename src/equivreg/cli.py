@@ -91,7 +91,7 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
                    "one density on both sides (default: on)")
     p.add_argument("--align", choices=("verify", "features", "axes", "search"), default="verify",
                    help="verify (default): the feature rotation and the principal-axes rotations, the one that fits "
-                   f"best wins (see --refine), and when even its fit is poor (partial scans) the search set too; search: those and {SEARCH_SET} more spread over all rotations, for partial "
+                   f"best wins (see --refine), and when even its fit is poor (partial scans) the search set and FPFH-RANSAC poses too; search: those and {SEARCH_SET} more spread over all rotations, for partial "
                    "scans of scenes (slower; verify searches too where its fit is poor); features: the paper's closed form (Kabsch on the learned "
                    "features); axes: principal axes with signs chosen by the features (features where two variances of a cloud "
                    f"are within {defaults.MIN_GAP:.0%}%)")
@@ -110,8 +110,8 @@ def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparser
         epilog="JSON keys: source, target, rotation (3x3, row-major, target ≈ R·source), translation, "
         "transformation (4x4, row-major), quaternion (w, x, y, z), fitness (fraction of source points within inlier_threshold "
         "of the target after the transform, as Open3D's), inlier_rmse, feature_conditioning (of the learned features; not a "
-        "confidence), residual, singular_values, seconds, points, hypothesis (features, axes or search: "
-        "which rotation --align kept), fit (its trimmed mean point-to-plane distance, input units; nearest-neighbour "
+        "confidence), residual, singular_values, seconds, points, hypothesis (features, axes, search or descriptors: "
+        "which hypothesis --align kept), fit (its trimmed mean point-to-plane distance, input units; nearest-neighbour "
         f"distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least {defaults.DISTINCT_DEG:g} deg "
         "away, or null: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (the runner-up fits "
         "nearly as well: a warning goes to stderr), reliable (not ambiguous, enough fitness, a tight inlier RMSE: "
@@ -133,8 +133,9 @@ def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparser
                      help="--pairs: pairs registered together; each batch's lines print as soon as it is done (default 16)")
     reg.add_argument("--refine", choices=("fast", "icp", "none"), default="fast",
                      help="fast (default): a few point-to-plane ICP steps for every hypothesis on up to --points "
-                     "points of each cloud before they are compared; icp: then Open3D ICP on every point from every polished pose, "
-                     "polished and refined poses compared together (slower; better on noisy copies, not on resampled shapes); none: the closed-form hypotheses as they are")
+                     "points of each cloud before they are compared; icp: then point-to-plane ICP (small_gicp) on every point (up to "
+                     f"{defaults.ICP_POINTS}) from the {defaults.ICP_POSES} best distinct polished poses, the best refined one kept "
+                     "(better on scene scans, not on resampled shapes); none: the closed-form hypotheses as they are")
     _add_model_options(reg)
 
 
@@ -199,7 +200,7 @@ def _benchmark_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparse
     bench.add_argument("suite", help="a suite name, speed, or all")
     bench.add_argument("--methods", help="comma-separated (default: every method below but the ablation's; equivreg(search) only on the scan suites and speed): equivreg, equivreg+icp, equivreg(verify), equivreg(features), "
                        "equivreg(axes), icp, icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, pca. equivreg is register's default "
-                       "(feature and principal-axes hypotheses, polished and verified), equivreg+icp those refined by ICP on every point, "
+                       "(feature and principal-axes hypotheses, polished and verified), equivreg+icp the best few refined by ICP on every point, "
                        f"equivreg(search) with {SEARCH_SET} more hypotheses spread over all rotations (default on the scan suites and speed); "
                        "unrefined closed forms: equivreg(verify) the same hypotheses, equivreg(features) the paper's method alone, "
                        "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; "

@@ -294,8 +294,8 @@ def test_align_is_checked():
 
 
 def test_refine_icp_refines_the_best_distinct_polished_poses_and_keeps_the_best(monkeypatch):
-    """``refine="icp"``: one ICP call on every point for the ``ICP_POSES`` best distinct polished poses
-    (the default's answer among them); the best fit of the refined poses is returned."""
+    """``refine="icp"``: one ICP call on the whole clouds for the ``ICP_POSES`` best distinct polished
+    poses (the default's answer first); the best fit of the refined poses is returned."""
     runs = []
 
     def recording_icp(source, target, transform):
@@ -422,7 +422,7 @@ def test_descriptor_poses_find_a_partial_overlap_and_rotate_with_the_clouds():
     T_turned = descriptor_poses(src @ G.T, tgt @ G.T)
     assert 1 <= len(T) <= defaults.DESCRIPTOR_POSES and _err(T[0, :3, :3], R) < 30.0
     assert _err(T_turned[0, :3, :3], G @ R @ G.T) < 30.0  # found again when both clouds turn (close, not exact: normals' signs)
-    assert len(descriptor_poses(src[:2], tgt[:2])) == 0  # too few matches: no pose
+    assert len(descriptor_poses(src[:2], tgt[:2])) == 0  # too few points for a pose
 
 
 def test_farthest_point_sampling_picks_from_a_strided_pool(monkeypatch):
@@ -437,3 +437,12 @@ def test_farthest_point_sampling_picks_from_a_strided_pool(monkeypatch):
     assert len(picked.points) == 50
     rows = [int(np.flatnonzero((P == p).all(axis=1))[0]) for p in picked.points]
     assert all(r % 10 == 0 for r in rows) and len(set(rows)) == 50
+    assert len(_sample(Cloud(P, None), 300, Sampling.FPS, np.random.default_rng(0)).points) == 300  # a pool of at least n
+
+
+def test_widening_with_nothing_to_add_keeps_the_first_ranking():
+    src, tgt, _ = _terrain_crops(5)
+    frames = frame_rotations(*principal_frames(src), *principal_frames(tgt))
+    plain = verify(src, tgt, frames)
+    empty = verify(src, tgt, frames, widen=np.zeros((0, 3, 3)), propose=lambda s, t, n: np.zeros((0, 4, 4)))
+    assert empty.widened and empty.proposed == 0 and empty.best == plain.best and np.allclose(empty.rotations, plain.rotations)

@@ -20,7 +20,7 @@ Parameters of the classical methods are set once from the target's point spacing
                     steps on up to 1024 points of each cloud, the best fit kept (and the
                     ``equivreg(search)`` set and FPFH-RANSAC poses too where that fit is poor)
 ``equivreg+icp``    ``register(refine="icp")``: ``equivreg``'s 4 best distinct polished poses refined
-                    by point-to-plane ICP (small_gicp) on every point (threshold 3 d̄), compared again
+                    by point-to-plane ICP (small_gicp) on every point, up to 50k (threshold 3 d̄), the best kept
 ``equivreg(verify)`` the same hypotheses unrefined, the best point-distance fit kept (closed form)
 ``equivreg(search)`` ``register(align="search")``: ``equivreg`` with 128 more hypotheses spread over
                     all rotations (polished the same way)

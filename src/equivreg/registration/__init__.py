@@ -40,10 +40,11 @@ _LAZY = {
 }
 
 __all__ = [
-    "Align", "Cloud", "CloudLike", "Diagnostics", "Evaluation", "Hypotheses", "Precision", "Refine", "RegistrationOptions",
-    "RegistrationResult", "RunnerUp", "Sampling", "Verified", "alignment_score", "as_cloud", "as_points", "defaults",
-    "descriptor_poses", "evaluate", "fpfh", "feature_signed_axes", "frame_rotations", "icp", "polish", "pair_hypotheses", "rank", "refine_icp", "register",
-    "register_many", "search_rotations", "select", "verify",
+    "Align", "Cloud", "CloudLike", "Diagnostics", "Evaluation", "Hypotheses", "Precision", "Refine",
+    "RegistrationOptions", "RegistrationResult", "RunnerUp", "Sampling", "Verified", "alignment_score", "as_cloud",
+    "as_points", "defaults", "descriptor_poses", "evaluate", "fpfh", "feature_signed_axes", "frame_rotations",
+    "icp", "polish", "pair_hypotheses", "rank", "refine_icp", "register", "register_many", "search_rotations",
+    "select", "verify",
 ]
 
 __getattr__, __dir__ = lazy_attributes(__name__, globals(), _LAZY)

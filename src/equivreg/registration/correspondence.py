@@ -59,21 +59,24 @@ def descriptor_poses(source: np.ndarray, target: np.ndarray, *, normals: tuple[n
     >>> T.shape[1:], bool(np.abs(T[0, :3, :3] - R).max() < 0.05), bool(np.abs(T[0, :3, 3] - 1.0).max() < 0.05)  # near: to be polished
     ((4, 4), True, True)
     """
-    if min(len(source), len(target)) < 3:  # three matches of distinct points fix a pose
+    spacing = point_spacing(target) if min(len(source), len(target)) >= 3 else 0.0  # three matches fix a pose
+    if spacing <= 0:
         return np.zeros((0, 4, 4))
-    spacing = point_spacing(target)
     matches = _matches(fpfh(source, spacing, normals[0]), fpfh(target, spacing, normals[1]))
-    if len(matches) < 3 or spacing <= 0:
+    if len(matches) < 3:
         return np.zeros((0, 4, 4))
     c_s, c_t = source.mean(axis=0), target.mean(axis=0)  # centred: the squared distances below cancel less
     p, q = torch.from_numpy(source[matches[:, 0]] - c_s), torch.from_numpy(target[matches[:, 1]] - c_t)  # [C, 3]
+    # three matches per trial (a repeated one makes a degenerate trial, which nothing supports)
     picks = torch.from_numpy(np.random.default_rng(seed).integers(0, len(matches), size=(trials, 3)))
     fits = kabsch(p[picks], q[picks])  # per trial: [T, 3, 3], [T, 3]
     # ‖R p + t − q‖² = ‖p‖² + ‖q‖² + ‖t‖² + 2 (Rᵀt)·p − 2 t·q − 2 vec(R)·vec(q pᵀ): one matrix product for all trials
     per_match = torch.cat([p, q, (q[:, :, None] * p[:, None, :]).reshape(-1, 9)], dim=1)  # [C, 15]
     per_trial = torch.cat([2 * torch.einsum("tji,tj->ti", fits.rotation, fits.translation), -2 * fits.translation,
                            -2 * fits.rotation.reshape(-1, 9)], dim=1)  # [T, 15]
-    square = (per_trial @ per_match.T + (p * p).sum(1) + (q * q).sum(1) + (fits.translation ** 2).sum(1, keepdim=True))  # [T, C]
+    square = per_trial @ per_match.T  # [T, C], completed in place (4000 x C doubles: 65 MB at 1024 points)
+    square += (p * p).sum(1) + (q * q).sum(1)
+    square += (fits.translation ** 2).sum(1, keepdim=True)
     inliers = square <= (defaults.RANSAC_INLIER * spacing) ** 2
     support = inliers.sum(dim=1)
     rotations, translations = fits.rotation.numpy(), fits.translation.numpy()

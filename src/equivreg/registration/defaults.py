@@ -8,15 +8,18 @@ whether a change moved any answer.
 from __future__ import annotations
 
 __all__ = [
-    "POINTS", "FPS_POOL", "BATCH_SIZE", "MAX_ENCODED_POINTS", "MAX_COORDINATE", "MAX_SEED", "MIN_GAP", "SPIN_GAP", "SPINS", "SEARCH_BASES",
-    "SEARCH_POOL", "SEARCH_FIT", "FPFH_RADIUS", "FPFH_NEIGHBOURS", "DESCRIPTOR_POSES", "RANSAC_TRIALS", "RANSAC_INLIER", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "CAP_AFTER", "MATCH_CAP", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO",
-    "AMBIGUOUS_RATIO", "FIT_FLOOR", "ICP_THRESHOLD", "ICP_MAX_ITERATIONS", "ICP_POSES", "ICP_NORMAL_NEIGHBOURS", "ICP_POINTS", "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE",
+    "POINTS", "FPS_POOL", "BATCH_SIZE", "MAX_ENCODED_POINTS", "MAX_COORDINATE", "MAX_SEED", "MIN_GAP", "SPIN_GAP",
+    "SPINS", "SEARCH_BASES", "SEARCH_POOL", "SEARCH_FIT", "FPFH_RADIUS", "FPFH_NEIGHBOURS", "DESCRIPTOR_POSES",
+    "RANSAC_TRIALS", "RANSAC_INLIER", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "CAP_AFTER",
+    "MATCH_CAP", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO", "FIT_FLOOR", "ICP_THRESHOLD",
+    "ICP_MAX_ITERATIONS", "ICP_POSES", "ICP_NORMAL_NEIGHBOURS", "ICP_POINTS", "ICP_TRANSLATION_EPS",
+    "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE",
 ]
 
 # --- the encoder's input -------------------------------------------------------------------------
 #: Points per cloud given to the encoder (the paper's 1024).
 POINTS = 1024
-#: Farthest-point sampling picks from at most this many points of a cloud (every ⌈N / FPS_POOL⌉-th):
+#: Farthest-point sampling picks from about this many points of a cloud (every ⌊N / FPS_POOL⌋-th):
 #: its cost is N x points (at 1M points it took 9.1 of register's 9.6 s; 0.3 s from 32k).
 FPS_POOL = 32_768
 #: Clouds per forward pass (on CPU larger batches bring no speed, only memory).
@@ -41,8 +44,8 @@ SEARCH_BASES = 8
 SEARCH_POOL = 4000
 #: ``align="verify"`` adds the search when the kept polished fit exceeds this many target point spacings.
 SEARCH_FIT = 0.6
-#: ... and the poses of local descriptors: FPFH within this many point spacings (Open3D's usual 5x
-#: the normals' radius for 3DMatch's 5 cm voxels, here 10 d̄ with normals at 4 d̄) ...
+#: ... and the poses of local descriptors: FPFH within this many point spacings (the project's
+#: fpfh-ransac baseline's setting, normals at 4 d̄) ...
 FPFH_RADIUS = 10.0
 #: ... of at most this many neighbours,
 FPFH_NEIGHBOURS = 100
@@ -64,8 +67,8 @@ TRIM = 0.9
 #: From this polish step on, matches farther than ``MATCH_CAP`` target point spacings are dropped too
 #: (a trim of 0.9 keeps parts that the other cloud lacks when the overlap is smaller) ...
 CAP_AFTER = 2
-#: ... (ICP's correspondence distance, :data:`ICP_THRESHOLD`).
-MATCH_CAP = 3.0
+#: ... (ICP's correspondence distance, :data:`ICP_THRESHOLD`, set below).
+MATCH_CAP = 3.0  # = ICP_THRESHOLD
 
 # --- scoring and the decision --------------------------------------------------------------------
 #: Clouds larger than this are scored on every ⌈N / SCORE_POINTS⌉-th point.
@@ -86,13 +89,17 @@ FIT_FLOOR = 1e-9
 ICP_THRESHOLD = 3.0
 #: ICP's iteration limit.
 ICP_MAX_ITERATIONS = 50
-#: ``refine="icp"`` refines this many of the best distinct polished poses (every one cost 76 s on a
+#: ``refine="icp"`` refines this many of the best distinct polished poses (distinct: ``DISTINCT_DEG``
+#: apart, or moving the source's centroid ``ICP_THRESHOLD`` spacings apart; every one cost 76 s on a
 #: 3DMatch pair of 19k points; the kept pose was always among the best few).
 ICP_POSES = 4
 #: ... with the target's normals from this many neighbours (small_gicp's default) ...
 ICP_NORMAL_NEIGHBOURS = 20
-#: ... on at most this many points of each cloud (every ⌈N / ICP_POINTS⌉-th).
+#: ... on at most this many points of each cloud (every ⌈N / ICP_POINTS⌉-th), ...
 ICP_POINTS = 50_000
+#: ... until a step moves less than this many target point spacings (small_gicp's stopping rule is in
+#: absolute units; its default 1e-3 is 0.08 d̄ on 3DMatch fragments and 0.03 d̄ on ModelNet shapes).
+ICP_TRANSLATION_EPS = 0.03
 #: :func:`~equivreg.registration.evaluate`'s default inlier distance, in target point spacings
 #: (ICP's correspondence distance: what the refinement itself counts as a match).
 INLIER_THRESHOLD = ICP_THRESHOLD

@@ -39,8 +39,8 @@ def _sample(cloud: Cloud, n: int | None, sampling: Sampling, rng: np.random.Gene
     """``n`` points of ``cloud`` (with their normals) by ``sampling``; all of them for ``None``."""
     if n is None:
         return cloud
-    if sampling is Sampling.FPS:  # from every ⌈N / FPS_POOL⌉-th point: FPS costs N · n
-        pool = np.arange(0, len(cloud.points), -(-len(cloud.points) // defaults.FPS_POOL))
+    if sampling is Sampling.FPS:  # from every ⌊N / FPS_POOL⌋-th point (at least n of them): FPS costs N · n
+        pool = np.arange(0, len(cloud.points), max(1, len(cloud.points) // max(defaults.FPS_POOL, n)))
         idx = pool[farthest_point_indices(cloud.points[pool], n)]
     else:
         idx = random_indices(len(cloud.points), n, rng)

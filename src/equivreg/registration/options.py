@@ -34,7 +34,7 @@ class Refine(str, Enum):
 
     #: a few point-to-plane steps of every hypothesis on up to ``points`` points
     FAST = "fast"
-    #: FAST, then Open3D ICP on every point from every polished pose; both ranked together
+    #: FAST, then ICP (small_gicp) on every point from the ``ICP_POSES`` best distinct polished poses; the best refined one kept
     ICP = "icp"
     #: the closed-form hypotheses as they are, compared with the centroids aligned
     NONE = "none"

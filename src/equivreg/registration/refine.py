@@ -1,5 +1,5 @@
 """Local refinement of global estimates: a batched point-to-plane polish of many poses at once, and
-ICP on the whole clouds (small_gicp: multi-threaded C++).
+ICP on (up to ``ICP_POINTS`` of) every point (small_gicp: multi-threaded C++).
 
 Both take starting poses and return refined ones; neither decides which pose is right (that is
 :mod:`~equivreg.registration.scoring`'s).
@@ -95,9 +95,9 @@ def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
 
     ``init`` may be a stack ``[K, 4, 4]`` of starts: the clouds, the target's normals and k-d tree
     are prepared once and each start is refined (the result is ``[K, 4, 4]``). ``threshold`` (the
-    correspondence distance) defaults to ``ICP_THRESHOLD`` d̄ of the target
+    correspondence distance) defaults to ``ICP_THRESHOLD`` d̄ of the target as ICP sees it
     (:func:`~equivreg.cloud.point_spacing`). Clouds over ``max_points`` use every
-    ``⌈N / max_points⌉``-th point. ``method``: ``"point-to-plane"`` or ``"point-to-point"``.
+    ``⌈N / max_points⌉``-th point. small_gicp runs each start on every core (it holds the GIL). ``method``: ``"point-to-plane"`` or ``"point-to-point"``.
 
     >>> d = np.random.default_rng(0).normal(size=(3000, 3)); P = d / np.linalg.norm(d, axis=1, keepdims=True) * [3, 2, 1]
     >>> T0 = np.eye(4); T0[:3, :3], T0[:3, 3] = Rotation.from_rotvec([0.03, 0.0, 0.0]).as_matrix(), 0.97  # near the truth
@@ -113,14 +113,16 @@ def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
         raise ValueError(f"method must be one of {', '.join(kinds)}, got {method!r}")
     threads = torch.get_num_threads()
     src, tgt = (np.ascontiguousarray(strided(c, len(c), max_points), dtype=np.float64) for c in (source, target))
-    thr = defaults.ICP_THRESHOLD * point_spacing(target) if threshold is None else threshold
+    spacing = point_spacing(tgt)  # of the points ICP matches against
+    thr = defaults.ICP_THRESHOLD * spacing if threshold is None else threshold
     tgt_cloud, src_cloud = small_gicp.PointCloud(tgt), small_gicp.PointCloud(src)
     tree = small_gicp.KdTree(tgt_cloud, num_threads=threads)
     if method == "point-to-plane":
         small_gicp.estimate_normals(tgt_cloud, tree, num_neighbors=defaults.ICP_NORMAL_NEIGHBOURS, num_threads=threads)
     starts = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
     out = [small_gicp.align(tgt_cloud, src_cloud, tree, init_T_target_source=T0, registration_type=kinds[method],
-                            max_correspondence_distance=thr, num_threads=threads, max_iterations=max_iterations).T_target_source
+                            max_correspondence_distance=thr, num_threads=threads, max_iterations=max_iterations,
+                            translation_epsilon=defaults.ICP_TRANSLATION_EPS * spacing).T_target_source
            for T0 in starts.reshape(-1, 4, 4)]
     return np.stack(out).reshape(starts.shape)
 

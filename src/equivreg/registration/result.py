@@ -37,7 +37,7 @@ class Diagnostics:
     votes: tuple[int, int]  # encodings averaged per cloud
     align: Align
     refine: Refine
-    hypothesis: str  # which family the kept pose came from: "features", "axes" or "search"
+    hypothesis: str  # which family the kept pose came from: "features", "axes", "search" or "descriptors"
     fit: float  # its score on the compared points (point-to-plane when refined, point distances otherwise)
     searched: bool  # whether the search set was among the hypotheses
     runner_up: RunnerUp | None

@@ -95,17 +95,19 @@ def select(source: np.ndarray, target: np.ndarray, candidates: Sequence[np.ndarr
 
 @dataclass(frozen=True)
 class Verified:
-    """The outcome of :func:`rank` (and ``verify``): every (possibly polished) pose, the kept one and how unique it is."""
+    """The outcome of :func:`rank` (and ``verify``): the poses compared (polished; with ``verify``'s
+    ``refine`` only the refined ones), the kept one and how unique it is."""
 
     rotations: np.ndarray  # [K, 3, 3]
     translations: np.ndarray  # [K, 3]
     scores: list[float]  # per pose: alignment_score (point-to-plane when polished)
     best: int  # the kept pose
-    hypothesis: int  # the input rotation it came from
+    hypothesis: int  # the hypothesis it came from (in ``verify``: its rotations, then widen, then the proposals)
     #: ``(fit ratio, angle)`` of the best-fitting pose at least ``DISTINCT_DEG`` from the kept
     #: one: ratio = kept fit / its fit, in ``(0, 1]`` (up to ``1 / TIE_RATIO`` when point
     #: distances broke a tie); near 1 means another pose fits as well (a symmetric shape: the
-    #: rotation is ambiguous). ``None`` when every pose agrees with the kept one.
+    #: rotation is ambiguous). ``None`` when every pose agrees with the kept one. After ``verify``'s
+    #: ``refine``, among the refined poses only.
     runner_up: tuple[float, float] | None
     #: whether ``verify``'s ``widen`` rotations (and ``propose`` poses) were polished and ranked too (a poor fit).
     widened: bool = False

@@ -34,8 +34,9 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     rest only when even the kept fit exceeds ``SEARCH_FIT`` of the target's point spacings (every
     hypothesis missed, as on a partial scan); :attr:`Verified.widened` says whether they were, and
     :attr:`Verified.hypothesis` counts them after ``rotations`` (``widen``, then the proposals).
-    ``refine`` (with ``steps > 0``; e.g. ICP on every point) refines the ``ICP_POSES`` best distinct
-    polished poses further, and the best of those is kept (on a 3DMatch pair the polished pose fitted
+    ``refine`` (with ``steps > 0``; e.g. ICP on the whole clouds) refines the kept and the next best
+    distinct polished poses (``ICP_POSES`` in all) further, and the best of those is kept — its
+    runner-up judged among them too (on a 3DMatch pair the polished pose fitted
     the 1024 scored points better at 7.4° off than ICP's on all 19k at 1.5°). Clouds larger
     than ``max_points`` are used at every ``⌈N / max_points⌉``-th point. ``normals``: of each cloud,
     ``[N, 3]`` unit vectors where the input had them (``None``: estimated).
@@ -72,18 +73,19 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     widened = (widen is not None or propose is not None) and ranked.scores[ranked.best] > defaults.SEARCH_FIT * spacing
     proposed = 0
     if widened:  # a poor fit: the extra hypotheses too, ranked with the poses already polished
-        more = [] if widen is None else [poses(w, tgt.mean(axis=0) - np.einsum("kij,j->ki", w, src.mean(axis=0)))
-                                         for w in [np.asarray(widen, dtype=np.float64).reshape(-1, 3, 3)]]
+        turns = np.zeros((0, 3, 3)) if widen is None else np.asarray(widen, dtype=np.float64).reshape(-1, 3, 3)
         found = propose(src, tgt, scored_normals) if propose is not None else np.zeros((0, 4, 4))
         proposed = len(found)
-        extra = np.concatenate(more + [found]).reshape(-1, 4, 4)
-        R2, t2 = polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1], steps=steps,
-                        spacing=spacing)
-        starts, R, t = np.r_[starts, extra], np.r_[R, R2], np.r_[t, t2]
-        ranked = rank(src, tgt, R, t, normals=scored_normals, max_points=max_points)
+        extra = np.concatenate([poses(turns, tgt.mean(axis=0) - np.einsum("kij,j->ki", turns, src.mean(axis=0))),
+                                np.asarray(found, dtype=np.float64).reshape(-1, 4, 4)])
+        if len(extra):
+            R2, t2 = polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1],
+                            steps=steps, spacing=spacing)
+            starts, R, t = np.r_[starts, extra], np.r_[R, R2], np.r_[t, t2]
+            ranked = rank(src, tgt, R, t, normals=scored_normals, max_points=max_points)
     origin = np.arange(len(R))
     if refine is not None:
-        top = _best_distinct(ranked, defaults.ICP_POSES, defaults.ICP_THRESHOLD * spacing)
+        top = _best_distinct(ranked, src.mean(axis=0), defaults.ICP_POSES, defaults.ICP_THRESHOLD * spacing)
         refined = refine(poses(R[top], t[top]))  # on the whole clouds: judged among themselves, not against
         R, t, origin = refined[:, :3, :3], refined[:, :3, 3], top  # poses that fit only the scored subsample better
         ranked = rank(src, tgt, R, t, normals=scored_normals, max_points=max_points)
@@ -91,13 +93,17 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     return dataclasses.replace(ranked, hypothesis=kept, widened=widened, proposed=proposed, start=starts[kept])
 
 
-def _best_distinct(ranked: Verified, count: int, shift: float) -> np.ndarray:
-    """Indices of up to ``count`` best-scored poses, each at least ``DISTINCT_DEG`` or ``shift`` from the others."""
+def _best_distinct(ranked: Verified, centre: np.ndarray, count: int, shift: float) -> np.ndarray:
+    """Indices of up to ``count`` poses, the kept one first, then by score, each at least ``DISTINCT_DEG``
+    from the others or moving the source's ``centre`` at least ``shift`` elsewhere (not its translation:
+    that depends on where the origin lies)."""
     rotations = torch.from_numpy(ranked.rotations)
+    moved = np.einsum("kij,j->ki", ranked.rotations, centre) + ranked.translations  # [K, 3]
+    order = [ranked.best] + [int(k) for k in np.argsort(ranked.scores, kind="stable") if k != ranked.best]
     chosen: list[int] = []
-    for k in np.argsort(ranked.scores, kind="stable"):
+    for k in order:
         angles = rotation_error_deg(rotations[chosen], rotations[k].expand(len(chosen), 3, 3)).numpy()
-        shifts = np.linalg.norm(ranked.translations[chosen] - ranked.translations[k], axis=1)
+        shifts = np.linalg.norm(moved[chosen] - moved[k], axis=1)
         if ((angles >= defaults.DISTINCT_DEG) | (shifts > shift)).all():
             chosen.append(int(k))
             if len(chosen) == count:
