@@ -31,7 +31,7 @@ def benchmark_section(results: Path, name: str) -> str:
     page_weights = head.split("weights `")[1].split("`")[0] if "weights `" in head else None
     lines = ["", f"## Benchmark (`{command}`; full tables in `docs/results.md`)", "",
              "`equivreg` is `register`'s default (`--align verify --refine fast`: feature and principal-axes hypotheses, "
-             "each polished by point-to-plane steps, the best fit kept, all rotations searched when that fit is poor); `+icp`: the 4 best distinct polished poses refined by ICP, the best kept; "
+             "each polished by point-to-plane steps, the best fit kept, FPFH-RANSAC poses added when that fit is poor); `+icp`: the 4 best distinct polished poses refined by ICP, the best kept; "
              "`equivreg(search)`: `--align search` (128 more hypotheses spread over all rotations, polished the same way; on the scan suites); "
              "`equivreg(verify)`, `(features)` (the paper's closed form alone), `(axes)`: unrefined closed forms.", "",
              "| suite | data | method | max angle | mean (°) | median (°) | recall 5° | pairs |", "|---|---|---|---|---|---|---|---|"]

@@ -91,8 +91,8 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
                    "one density on both sides (default: on)")
     p.add_argument("--align", choices=("verify", "features", "axes", "search"), default="verify",
                    help="verify (default): the feature rotation and the principal-axes rotations, the one that fits "
-                   f"best wins (see --refine), and when even its fit is poor (partial scans) the search set and FPFH-RANSAC poses too; search: those and {SEARCH_SET} more spread over all rotations, for partial "
-                   "scans of scenes (slower; verify searches too where its fit is poor); features: the paper's closed form (Kabsch on the learned "
+                   f"best wins (see --refine), and when even its fit is poor (partial scans) FPFH-RANSAC poses too; search: those and {SEARCH_SET} more spread over all rotations, for partial "
+                   "scans of scenes (slower; on a poor fit both add FPFH-RANSAC poses); features: the paper's closed form (Kabsch on the learned "
                    "features); axes: principal axes with signs chosen by the features (features where two variances of a cloud "
                    f"are within {defaults.MIN_GAP:.0%}%)")
 
@@ -115,7 +115,7 @@ def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparser
         f"distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least {defaults.DISTINCT_DEG:g} deg "
         "away, or null: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (the runner-up fits "
         "nearly as well: a warning goes to stderr), reliable (not ambiguous, enough fitness, a tight inlier RMSE: "
-        "equivreg.registration.defaults; else a warning), searched (whether the search set was among the hypotheses).\n"
+        "equivreg.registration.defaults; else a warning), searched (whether more than the first hypotheses were compared: a poor fit's descriptor poses, or --align search).\n"
         "--pairs CSV: header 'source,target'; relative paths are taken from the CSV's folder; "
         "each pair's line prints as soon as its batch is done, in input order (JSON adds the CSV line number as 'line'); "
         "a row that cannot be registered prints {line, source, target, error} instead and the others go on; the exit "

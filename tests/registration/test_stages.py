@@ -127,22 +127,17 @@ def _terrain_crops(seed: int):
     return S[S[:, 0] < 0.4], T[T[:, 0] > -0.4] @ R.T + 0.3, R
 
 
-def test_search_finds_a_partial_overlap_that_the_frames_miss(monkeypatch):
+def test_a_poor_fit_widens_to_descriptor_poses_that_find_a_partial_overlap(monkeypatch):
     """The crops' frames differ, and the kept fit of the frames' and features' hypotheses is poor:
-    ``verify`` (the default) then searches, as ``align="search"`` always does."""
+    ``verify`` (the default) then adds FPFH-RANSAC poses; ``align="search"`` its 128 rotations as well."""
     src, tgt, R = _terrain_crops(5)
     default, search = register(src, tgt, model="init:tiny"), register(src, tgt, model="init:tiny", align="search")
-    assert default.diagnostics.searched and search.diagnostics.hypothesis == "search" and _err(search.rotation, R) < 7.0
-    # the same hypotheses; the default polishes the extra ones apart (pruned among themselves), so its pose differs a little
-    assert _err(default.rotation, R) < 7.0 and _err(default.rotation, search.rotation) < 7.0
-    # named from the widened hypotheses and started from one of them: a search rotation or a descriptor pose
-    assert default.diagnostics.hypothesis in ("search", "descriptors")
-    start = np.array(default.diagnostics.global_rotation)
-    if default.diagnostics.hypothesis == "search":
-        spread = search_rotations(principal_frames(src)[1], principal_frames(tgt)[1])
-        assert min(_err(start, S) for S in spread) < 1e-9
-    else:
-        assert _err(start, R) < 30.0  # FPFH matches found the overlap themselves (coarsely: polished from there)
+    assert default.diagnostics.searched and default.diagnostics.hypothesis == "descriptors" and _err(default.rotation, R) < 2.0
+    assert _err(np.array(default.diagnostics.global_rotation), R) < 30.0  # started from the matches' pose, polished from there
+    assert search.diagnostics.searched and search.diagnostics.hypothesis in ("search", "descriptors") and _err(search.rotation, R) < 7.0
+    spread = search_rotations(principal_frames(src)[1], principal_frames(tgt)[1])
+    if search.diagnostics.hypothesis == "search":  # started from one of the spread rotations
+        assert min(_err(np.array(search.diagnostics.global_rotation), S) for S in spread) < 1e-9
     for kwargs in ({"refine": "none"}, {"align": "features"}, {"align": "axes"}):  # only refined verify widens
         assert not register(src, tgt, model="init:tiny", **kwargs).diagnostics.searched
     assert register(src, tgt, model="init:tiny").to_dict()["searched"] is True

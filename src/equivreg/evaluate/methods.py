@@ -18,7 +18,7 @@ Parameters of the classical methods are set once from the target's point spacing
 ``equivreg``        ``register``'s default (batched, one forward pass per point count): the feature
                     alignment and the principal-frame hypotheses, each polished by 5 point-to-plane
                     steps on up to 1024 points of each cloud, the best fit kept (and the
-                    ``equivreg(search)`` set and FPFH-RANSAC poses too where that fit is poor)
+                    FPFH-RANSAC poses too where that fit is poor)
 ``equivreg+icp``    ``register(refine="icp")``: ``equivreg``'s 4 best distinct polished poses refined
                     by point-to-plane ICP (small_gicp) on every point, up to 50k (threshold 3 d̄), the best kept
 ``equivreg(verify)`` the same hypotheses unrefined, the best point-distance fit kept (closed form)

@@ -42,15 +42,16 @@ SPINS = 12
 SEARCH_BASES = 8
 #: ... chosen farthest-first from this many seeded uniform rotations.
 SEARCH_POOL = 4000
-#: ``align="verify"`` adds the search when the kept polished fit exceeds this many target point spacings.
+#: ``align="verify"`` (and ``"search"``) add descriptor poses when the kept polished fit exceeds this many
+#: target point spacings ...
 SEARCH_FIT = 0.6
-#: ... and the poses of local descriptors: FPFH within this many point spacings (the project's
+#: ... their descriptors: FPFH within this many point spacings (the project's
 #: fpfh-ransac baseline's setting, normals at 4 d̄) ...
 FPFH_RADIUS = 10.0
 #: ... of at most this many neighbours,
 FPFH_NEIGHBOURS = 100
 #: ... this many distinct poses, the best supported of ...
-DESCRIPTOR_POSES = 8
+DESCRIPTOR_POSES = 32
 #: ... this many seeded RANSAC trials of three matches, ...
 RANSAC_TRIALS = 4000
 #: ... a match supporting a pose within this many target point spacings (Open3D's 3DMatch setting).

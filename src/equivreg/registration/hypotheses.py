@@ -31,12 +31,14 @@ __all__ = ["Hypotheses", "axes_rotations", "frame_rotations", "search_rotations"
 
 
 class Hypotheses(NamedTuple):
-    """One pair's global rotations ``[K, 3, 3]``, the family each came from, and the search set that
-    :attr:`Align.VERIFY` adds on a poor fit (``None`` for the other modes)."""
+    """One pair's global rotations ``[K, 3, 3]``, the family each came from, extra rotations to add on
+    a poor fit (``None``: none), and whether descriptor poses are added on a poor fit (the polished
+    :attr:`Align.VERIFY` and :attr:`Align.SEARCH`)."""
 
     rotations: np.ndarray
     names: list[str]
     widen: np.ndarray | None
+    descriptors: bool = False
 
 
 # Sign flips of the axes that keep det = +1: the four proper candidates.
@@ -133,7 +135,7 @@ def pair_hypotheses(align: Align, feature_rotation: np.ndarray, q_source: np.nda
                *, polished: bool) -> Hypotheses:
     """The hypotheses of one pair: the feature rotation ``[3, 3]`` (Kabsch of ``Q``) and, except for
     :attr:`Align.FEATURES`, those of the principal frames (``(variances, axes)`` of each cloud).
-    ``polished``: whether the poses will be refined (the search of :attr:`Align.VERIFY` needs it)."""
+    ``polished``: whether the poses will be refined (the descriptor poses added on a poor fit need it)."""
     rotations, names = [feature_rotation], ["features"]
     if align is Align.FEATURES:
         return Hypotheses(np.stack(rotations), names, None)
@@ -146,5 +148,5 @@ def pair_hypotheses(align: Align, feature_rotation: np.ndarray, q_source: np.nda
     rotations, names = rotations + frame, names + ["axes"] * len(frame)
     if align is Align.SEARCH:
         spread = search_rotations(axes_s, axes_t)
-        return Hypotheses(np.stack(rotations + list(spread)), names + ["search"] * len(spread), None)
-    return Hypotheses(np.stack(rotations), names, search_rotations(axes_s, axes_t) if polished else None)
+        return Hypotheses(np.stack(rotations + list(spread)), names + ["search"] * len(spread), None, polished)
+    return Hypotheses(np.stack(rotations), names, None, polished)

@@ -70,7 +70,7 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
         src, tgt = sampled.verified_on[a], sampled.verified_on[b]
         icp = (lambda poses: refine_icp(inputs[a].points, inputs[b].points, poses)) if options.refine is Refine.ICP else None
         steps = 0 if options.refine is Refine.NONE else defaults.POLISH_STEPS
-        propose = None if found.widen is None else (lambda s, t, n: descriptor_poses(s, t, normals=n, seed=options.seed))
+        propose = (lambda s, t, n: descriptor_poses(s, t, normals=n, seed=options.seed)) if found.descriptors else None
         verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp, widen=found.widen,
                           propose=propose, normals=(src.normals, tgt.normals))
         return found, verified
@@ -90,7 +90,8 @@ def _result(i: int, found: Hypotheses, verified: Verified, sampled: Sampled, inp
     """Pair ``i``'s :class:`RegistrationResult` from its verification."""
     slot_a, slot_b = sampled.pair_slots[i]
     a, b = sampled.slot_input[slot_a], sampled.slot_input[slot_b]
-    names = found.names + (["search"] * len(found.widen) + ["descriptors"] * verified.proposed if verified.widened else [])
+    widened = [] if found.widen is None else ["search"] * len(found.widen)
+    names = found.names + (widened + ["descriptors"] * verified.proposed if verified.widened else [])
     if options.refine is Refine.NONE:  # the hypothesis itself, centroids of every point aligned
         kept = found.rotations[verified.hypothesis]
         R, t, before = kept, inputs[b].points.mean(axis=0) - kept @ inputs[a].points.mean(axis=0), (None, None)
@@ -101,7 +102,7 @@ def _result(i: int, found: Hypotheses, verified: Verified, sampled: Sampled, inp
     diagnostics = Diagnostics(model=model_name, points=(len(sampled.clouds[slot_a][0]), len(sampled.clouds[slot_b][0])),
                               votes=(len(sampled.clouds[slot_a]), len(sampled.clouds[slot_b])), align=options.align,
                               refine=options.refine, hypothesis=names[verified.hypothesis], fit=verified.scores[verified.best],
-                              searched="search" in names, runner_up=None if runner is None else RunnerUp(*runner),
+                              searched=verified.widened or options.align is Align.SEARCH, runner_up=None if runner is None else RunnerUp(*runner),
                               global_rotation=before[0], global_translation=before[1])
     fit = evaluate(sampled.verified_on[a].points, sampled.verified_on[b].points, poses(R[None], t[None])[0])
     s = alignment.singular_values[i].numpy()

@@ -39,7 +39,7 @@ class Diagnostics:
     refine: Refine
     hypothesis: str  # which family the kept pose came from: "features", "axes", "search" or "descriptors"
     fit: float  # its score on the compared points (point-to-plane when refined, point distances otherwise)
-    searched: bool  # whether the search set was among the hypotheses
+    searched: bool  # whether more hypotheses than the first ones were compared (a poor fit widened, or align="search")
     runner_up: RunnerUp | None
     global_rotation: np.ndarray | None = None  # [3, 3] the kept hypothesis before refinement
     global_translation: np.ndarray | None = None  # [3]
