@@ -92,7 +92,7 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--align", choices=("verify", "features", "axes", "search"), default="verify",
                    help="verify (default): the feature rotation and the principal-axes rotations, the one that fits "
                    f"best wins (see --refine), and when even its fit is poor (partial scans) FPFH-RANSAC poses too; search: those and {SEARCH_SET} more spread over all rotations, for partial "
-                   "scans of scenes (slower; on a poor fit both add FPFH-RANSAC poses); features: the paper's closed form (Kabsch on the learned "
+                   "scans where FPFH finds no matches (slower; on a poor fit both add FPFH-RANSAC poses); features: the paper's closed form (Kabsch on the learned "
                    "features); axes: principal axes with signs chosen by the features (features where two variances of a cloud "
                    f"are within {defaults.MIN_GAP:.0%}%)")
 
