@@ -19,9 +19,10 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from ..cloud import NORMAL_NEIGHBOURS, NORMAL_RADIUS, point_spacing
+from ..cloud import open3d_cloud, point_spacing
 from ..geometry import kabsch
 from . import defaults
+from .scoring import distinct_poses
 
 __all__ = ["fpfh", "descriptor_poses"]
 
@@ -31,10 +32,8 @@ def fpfh(points: np.ndarray, spacing: float, normals: np.ndarray | None = None) 
     ``[N, 3]`` when known (else estimated within :data:`~equivreg.cloud.NORMAL_RADIUS` spacings)."""
     import open3d as o3d
 
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
-    if normals is None:
-        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=NORMAL_RADIUS * spacing, max_nn=NORMAL_NEIGHBOURS))
-    else:
+    pc = open3d_cloud(points, spacing, normals=normals is None)
+    if normals is not None:
         pc.normals = o3d.utility.Vector3dVector(np.ascontiguousarray(normals, dtype=np.float64))
     search = o3d.geometry.KDTreeSearchParamHybrid(radius=defaults.FPFH_RADIUS * spacing, max_nn=defaults.FPFH_NEIGHBOURS)
     return np.asarray(o3d.pipelines.registration.compute_fpfh_feature(pc, search).data).T
@@ -79,24 +78,12 @@ def descriptor_poses(source: np.ndarray, target: np.ndarray, *, normals: tuple[n
     square += (fits.translation ** 2).sum(1, keepdim=True)
     inliers = square <= (defaults.RANSAC_INLIER * spacing) ** 2
     support = inliers.sum(dim=1)
-    rotations, translations = fits.rotation.numpy(), fits.translation.numpy()
-    chosen: list[int] = []  # trials, best supported first, each distinct from those before
-    for k in torch.argsort(support, descending=True, stable=True).tolist():
-        if support[k] < 3 or len(chosen) == count:
-            break
-        if _distinct(rotations[k], translations[k], rotations[chosen], translations[chosen], spacing):
-            chosen.append(k)
+    # best supported first; centred, a trial's translation is where it moves the source's centroid
+    order = [k for k in torch.argsort(support, descending=True, stable=True).tolist() if support[k] >= 3]
+    chosen = distinct_poses(fits.rotation.numpy(), fits.translation.numpy(), order, count, defaults.RANSAC_INLIER * spacing)
     refits = [kabsch(p[inliers[k]], q[inliers[k]]) for k in chosen]  # each trial refitted to the matches it explains
     T = torch.eye(4, dtype=torch.float64).repeat(len(chosen), 1, 1)
     for T_k, fit in zip(T, refits):
         T_k[:3, :3] = fit.rotation
         T_k[:3, 3] = fit.translation + torch.from_numpy(c_t) - fit.rotation @ torch.from_numpy(c_s)
     return T.numpy()
-
-
-def _distinct(rotation: np.ndarray, translation: np.ndarray, rotations: np.ndarray, translations: np.ndarray,
-              spacing: float) -> bool:
-    """Whether a pose differs from each of ``[J]`` others by ``DISTINCT_DEG`` or ``RANSAC_INLIER`` point spacings."""
-    traces = np.einsum("jik,ik->j", rotations, rotation)  # trace(R_j Rᵀ) = 1 + 2 cos(angle)
-    turned = traces < 1.0 + 2.0 * np.cos(np.radians(defaults.DISTINCT_DEG))
-    return bool((turned | (np.linalg.norm(translations - translation, axis=1) > defaults.RANSAC_INLIER * spacing)).all())

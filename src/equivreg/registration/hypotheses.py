@@ -31,13 +31,11 @@ __all__ = ["Hypotheses", "axes_rotations", "frame_rotations", "search_rotations"
 
 
 class Hypotheses(NamedTuple):
-    """One pair's global rotations ``[K, 3, 3]``, the family each came from, extra rotations to add on
-    a poor fit (``None``: none), and whether descriptor poses are added on a poor fit (the polished
-    :attr:`Align.VERIFY` and :attr:`Align.SEARCH`)."""
+    """One pair's global rotations ``[K, 3, 3]``, the family each came from, and whether descriptor poses
+    are added on a poor fit (the polished :attr:`Align.VERIFY` and :attr:`Align.SEARCH`)."""
 
     rotations: np.ndarray
     names: list[str]
-    widen: np.ndarray | None
     descriptors: bool = False
 
 
@@ -138,15 +136,15 @@ def pair_hypotheses(align: Align, feature_rotation: np.ndarray, q_source: np.nda
     ``polished``: whether the poses will be refined (the descriptor poses added on a poor fit need it)."""
     rotations, names = [feature_rotation], ["features"]
     if align is Align.FEATURES:
-        return Hypotheses(np.stack(rotations), names, None)
+        return Hypotheses(np.stack(rotations), names)
     (vals_s, axes_s), (vals_t, axes_t) = frames_source, frames_target
     if align is Align.AXES:
         if min(relative_gap(vals_s), relative_gap(vals_t)) >= defaults.MIN_GAP:
             rotations, names = [feature_signed_axes(q_source, q_target, axes_s, axes_t)], ["axes"]
-        return Hypotheses(np.stack(rotations), names, None)
+        return Hypotheses(np.stack(rotations), names)
     frame = list(frame_rotations(vals_s, axes_s, vals_t, axes_t))
     rotations, names = rotations + frame, names + ["axes"] * len(frame)
     if align is Align.SEARCH:
         spread = search_rotations(axes_s, axes_t)
-        return Hypotheses(np.stack(rotations + list(spread)), names + ["search"] * len(spread), None, polished)
-    return Hypotheses(np.stack(rotations), names, None, polished)
+        return Hypotheses(np.stack(rotations + list(spread)), names + ["search"] * len(spread), polished)
+    return Hypotheses(np.stack(rotations), names, polished)

@@ -71,8 +71,8 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
         icp = (lambda poses: refine_icp(inputs[a].points, inputs[b].points, poses)) if options.refine is Refine.ICP else None
         steps = 0 if options.refine is Refine.NONE else defaults.POLISH_STEPS
         propose = (lambda s, t, n: descriptor_poses(s, t, normals=n, seed=options.seed)) if found.descriptors else None
-        verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp, widen=found.widen,
-                          propose=propose, normals=(src.normals, tgt.normals))
+        verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp, propose=propose,
+                          normals=(src.normals, tgt.normals))
         return found, verified
 
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
@@ -90,8 +90,7 @@ def _result(i: int, found: Hypotheses, verified: Verified, sampled: Sampled, inp
     """Pair ``i``'s :class:`RegistrationResult` from its verification."""
     slot_a, slot_b = sampled.pair_slots[i]
     a, b = sampled.slot_input[slot_a], sampled.slot_input[slot_b]
-    widened = [] if found.widen is None else ["search"] * len(found.widen)
-    names = found.names + (widened + ["descriptors"] * verified.proposed if verified.widened else [])
+    names = found.names + ["descriptors"] * verified.proposed
     if options.refine is Refine.NONE:  # the hypothesis itself, centroids of every point aligned
         kept = found.rotations[verified.hypothesis]
         R, t, before = kept, inputs[b].points.mean(axis=0) - kept @ inputs[a].points.mean(axis=0), (None, None)

@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 from ..geometry import rotation_error_deg
 from . import defaults
 
-__all__ = ["scored_points", "alignment_score", "select", "rank", "Verified", "strided"]
+__all__ = ["scored_points", "alignment_score", "select", "rank", "Verified", "strided", "distinct_poses"]
 
 
 def scored_points(cloud: np.ndarray, max_points: int = defaults.SCORE_POINTS) -> np.ndarray:
@@ -37,6 +37,21 @@ def scored_points(cloud: np.ndarray, max_points: int = defaults.SCORE_POINTS) ->
 def strided(rows: np.ndarray, n: int, max_points: int) -> np.ndarray:
     """Every ``⌈n / max_points⌉``-th row (``n``: the cloud's size, the rows may be its normals)."""
     return rows[:: -(-n // max_points)]
+
+
+def distinct_poses(rotations: np.ndarray, centres: np.ndarray, order: Sequence[int], count: int, shift: float) -> list[int]:
+    """Up to ``count`` of the poses ``[K, 3, 3]`` taken in ``order``, each at least ``DISTINCT_DEG`` from
+    every one kept before it or moving the source's centroid (``centres`` ``[K, 3]``: where each pose puts
+    it) more than ``shift`` elsewhere."""
+    cos_min = 1.0 + 2.0 * np.cos(np.radians(defaults.DISTINCT_DEG))  # trace(R_j R_kᵀ) below this: turned apart
+    chosen: list[int] = []
+    for k in order:
+        turned = np.einsum("jik,ik->j", rotations[chosen], rotations[k]) < cos_min
+        if (turned | (np.linalg.norm(centres[chosen] - centres[k], axis=1) > shift)).all():
+            chosen.append(int(k))
+            if len(chosen) == count:
+                break
+    return chosen
 
 
 def _trimmed_mean(d: np.ndarray, trim: float) -> float:

@@ -6,13 +6,11 @@ import dataclasses
 from collections.abc import Callable
 
 import numpy as np
-import torch
 
 from ..cloud import estimate_normals, point_spacing
-from ..geometry import rotation_error_deg
 from . import defaults
 from .refine import Refiner, polish, poses
-from .scoring import Verified, rank, scored_points, strided
+from .scoring import Verified, distinct_poses, rank, scored_points, strided
 
 __all__ = ["verify", "Proposer"]
 
@@ -66,7 +64,11 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     scored_normals = tuple(estimate_normals(pts) if n is None else strided(n, len(full), max_points)
                            for pts, n, full in zip((src, tgt), normals or (None, None), (source, target)))
     spacing = point_spacing(tgt)
-    starts = poses(rotations, tgt.mean(axis=0) - np.einsum("kij,j->ki", rotations, src.mean(axis=0)))
+
+    def aligned(rots: np.ndarray) -> np.ndarray:  # [k, 4, 4]: each rotation with the scored centroids aligned
+        return poses(rots, tgt.mean(axis=0) - np.einsum("kij,j->ki", rots, src.mean(axis=0)))
+
+    starts = aligned(rotations)
     R, t = polish(src, tgt, starts[:, :3, :3], translations=starts[:, :3, 3], target_normals=scored_normals[1], steps=steps,
                   spacing=spacing)
     ranked = rank(src, tgt, R, t, normals=scored_normals, max_points=max_points)
@@ -76,8 +78,7 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         turns = np.zeros((0, 3, 3)) if widen is None else np.asarray(widen, dtype=np.float64).reshape(-1, 3, 3)
         found = propose(src, tgt, scored_normals) if propose is not None else np.zeros((0, 4, 4))
         proposed = len(found)
-        extra = np.concatenate([poses(turns, tgt.mean(axis=0) - np.einsum("kij,j->ki", turns, src.mean(axis=0))),
-                                np.asarray(found, dtype=np.float64).reshape(-1, 4, 4)])
+        extra = np.concatenate([aligned(turns), np.asarray(found, dtype=np.float64).reshape(-1, 4, 4)])
         if len(extra):
             R2, t2 = polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1],
                             steps=steps, spacing=spacing)
@@ -94,18 +95,9 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
 
 
 def _best_distinct(ranked: Verified, centre: np.ndarray, count: int, shift: float) -> np.ndarray:
-    """Indices of up to ``count`` poses, the kept one first, then by score, each at least ``DISTINCT_DEG``
-    from the others or moving the source's ``centre`` at least ``shift`` elsewhere (not its translation:
-    that depends on where the origin lies)."""
-    rotations = torch.from_numpy(ranked.rotations)
+    """Indices of up to ``count`` distinct poses (:func:`~equivreg.registration.scoring.distinct_poses`), the
+    kept one first, then by score; distinct by where they move the source's ``centre`` (not by their
+    translations, which depend on where the origin lies)."""
     moved = np.einsum("kij,j->ki", ranked.rotations, centre) + ranked.translations  # [K, 3]
     order = [ranked.best] + [int(k) for k in np.argsort(ranked.scores, kind="stable") if k != ranked.best]
-    chosen: list[int] = []
-    for k in order:
-        angles = rotation_error_deg(rotations[chosen], rotations[k].expand(len(chosen), 3, 3)).numpy()
-        shifts = np.linalg.norm(moved[chosen] - moved[k], axis=1)
-        if ((angles >= defaults.DISTINCT_DEG) | (shifts > shift)).all():
-            chosen.append(int(k))
-            if len(chosen) == count:
-                break
-    return np.array(chosen, dtype=int)
+    return np.array(distinct_poses(ranked.rotations, moved, order, count, shift), dtype=int)
