@@ -16,7 +16,7 @@ import torch
 from equivreg.errors import CheckpointError, InputError
 from equivreg.models import DecoderConfig, EncoderConfig, EquivRegModel, load_checkpoint, load_model
 from equivreg.nn import assert_equivariant
-from equivreg.train import load_config, registration_loss, train
+from equivreg.train import load_config, occupancy_loss, registration_loss, train
 from equivreg.train.config import CONFIG_DIR
 
 F64 = torch.float64
@@ -64,6 +64,19 @@ def test_decoder_is_rotation_invariant(kind, dtype):
         return model.occupancy_logits(x[:, 80:], model.encode(x[:, :80]))
 
     assert_equivariant(logits, torch.cat([cloud, queries], dim=1), in_vector_dim=-1, out_vector_dim=None, dtype=dtype)
+
+
+def test_balanced_occupancy_loss_weighs_the_rare_occupied_queries_as_much_as_the_empty_ones():
+    # 1 occupied query in 20, every logit at -3 ("all empty"): the plain mean barely charges the miss
+    labels = torch.zeros(2, 20)
+    labels[:, 0] = 1.0
+    logits = torch.full((2, 20), -3.0)
+    bce = torch.nn.functional.softplus  # BCE of a logit x: softplus(-x) if occupied, softplus(x) if empty
+    expected = 0.5 * (bce(torch.tensor(3.0)) + bce(torch.tensor(-3.0)))
+    assert torch.allclose(occupancy_loss(logits, labels, balanced=True), expected)
+    assert occupancy_loss(logits, labels, balanced=True) > 5 * occupancy_loss(logits, labels)
+    # all queries of one kind: the mean of that kind alone
+    assert torch.allclose(occupancy_loss(logits, torch.zeros(2, 20), balanced=True), occupancy_loss(logits, torch.zeros(2, 20)))
 
 
 def test_registration_loss_gradients_stay_finite_for_close_singular_values():

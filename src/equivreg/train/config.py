@@ -145,6 +145,8 @@ class StageConfig:
         lr_min: if set, the learning rate follows a cosine from ``lr`` down to ``lr_min`` over the
             stage's steps; unset keeps ``lr`` constant.
         occupancy_weight: weight of the occupancy BCE (0 in stage 3: registration only).
+        occupancy_balanced: weigh occupied and empty queries equally in the BCE (see
+            :func:`~equivreg.train.occupancy_loss`); ``false`` is the plain mean over the queries.
         registration_weight: weight of the chordal loss ‖R_gtᵀ R − I‖²_F (0 in stage 1).
         consistency_weight: weight of :func:`~equivreg.train.consistency_loss`
             ``‖Q_t − Q_s R_gtᵀ‖² / ½(‖Q_s‖² + ‖Q_t‖²)`` (stages 2, 3): a direct, per-channel signal.
@@ -170,6 +172,7 @@ class StageConfig:
     lr: float = _setting(1e-4, 0, open_lo=True)
     lr_min: float | None = _setting(None, 0)
     occupancy_weight: float = _setting(1.0, 0)
+    occupancy_balanced: bool = False
     registration_weight: float = _setting(0.0, 0)
     consistency_weight: float = _setting(0.0, 0)
     conditioning_weight: float = _setting(0.0, 0)

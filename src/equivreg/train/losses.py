@@ -12,9 +12,27 @@ from ..geometry import Alignment, chordal_distance, kabsch
 __all__ = ["occupancy_loss", "registration_loss", "consistency_loss", "conditioning_loss", "occupancy_iou"]
 
 
-def occupancy_loss(logits: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:
-    """Mean binary cross-entropy of occupancy ``logits [B, T]`` against labels ``[B, T]`` in {0, 1}."""
-    return F.binary_cross_entropy_with_logits(logits, occupancy.to(logits.dtype))
+def occupancy_loss(logits: torch.Tensor, occupancy: torch.Tensor, balanced: bool = False) -> torch.Tensor:
+    """Binary cross-entropy of occupancy ``logits [B, T]`` against labels ``[B, T]`` in {0, 1}: the
+    mean over all queries, or with ``balanced`` the mean of the occupied queries' mean and the empty
+    queries' mean (over the batch).
+
+    Uniform queries of thin solids are 0.2–12 % occupied (ModelNet10 grids): the plain mean is met
+    first by calling everything empty, where a small model stays for hundreds of steps (measured:
+    `tiny`, 8 shapes, IoU 0 after 300 steps plain, 0.27 balanced; docs/training.md).
+
+    >>> logits = torch.tensor([[4.0, -4.0, -4.0, -4.0]])
+    >>> labels = torch.tensor([[1.0, 0.0, 0.0, 0.0]])
+    >>> bool(occupancy_loss(logits, labels, balanced=True) > 0)
+    True
+    """
+    target = occupancy.to(logits.dtype)
+    if not balanced:
+        return F.binary_cross_entropy_with_logits(logits, target)
+    per_query = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    positive = target > 0.5
+    means = [per_query[mask].mean() for mask in (positive, ~positive) if bool(mask.any())]
+    return torch.stack(means).mean()
 
 
 def registration_loss(q_source: torch.Tensor, q_target: torch.Tensor, rotation: torch.Tensor) -> tuple[torch.Tensor, Alignment]:

@@ -59,7 +59,7 @@ class _Step(nn.Module):
         m, out = self.model, {}
         if kind == 1:
             q = m.encode(batch["points"])
-            out["occupancy_loss"] = occupancy_loss(m.occupancy_logits(batch["queries"], q), batch["occupancy"])
+            out["occupancy_loss"] = occupancy_loss(m.occupancy_logits(batch["queries"], q), batch["occupancy"], stage.occupancy_balanced)
             out["loss"] = stage.occupancy_weight * out["occupancy_loss"]
             return out
         q_s, q_t = m.encode(batch["source_points"]), m.encode(batch["target_points"])
@@ -75,8 +75,8 @@ class _Step(nn.Module):
             loss = loss + stage.conditioning_weight * cond
         if stage.occupancy_weight > 0:
             occ = 0.5 * (
-                occupancy_loss(m.occupancy_logits(batch["source_queries"], q_s), batch["source_occupancy"])
-                + occupancy_loss(m.occupancy_logits(batch["target_queries"], q_t), batch["target_occupancy"])
+                occupancy_loss(m.occupancy_logits(batch["source_queries"], q_s), batch["source_occupancy"], stage.occupancy_balanced)
+                + occupancy_loss(m.occupancy_logits(batch["target_queries"], q_t), batch["target_occupancy"], stage.occupancy_balanced)
             )
             out["occupancy_loss"] = occ
             loss = loss + stage.occupancy_weight * occ
