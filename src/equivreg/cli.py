@@ -188,7 +188,7 @@ def _benchmark_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparse
         "benchmark",
         help="run the paper's experiments with the baselines on identical pairs; tables, JSON, plots",
         description="Run a suite: modelnet-copies, modelnet-noise, modelnet-density, modelnet-resample, modelnet-partial "
-        "(both clouds independent samples cropped by their own plane to 70 %%, clipped noise: the RPM-Net / GeoTransformer "
+        "(both clouds independent samples cropped by their own plane to 70 %, clipped noise: the RPM-Net / GeoTransformer "
         "partial protocol) (ModelNet40 subset; --dataset modelnet10 for the ModelNet10 test split; --asymmetric drops "
         "the symmetric classes), virtual-views (two virtual depth scans of a ModelNet10 mesh 30-90 deg apart), scan-to-model "
         "(one scan against the whole surface), 7scenes-resample, 7scenes-partial (frame gaps 1, 10, 25, 45), 3dmatch (with "
@@ -200,7 +200,8 @@ def _benchmark_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparse
     bench.add_argument("suite", help="a suite name, speed, or all")
     bench.add_argument("--methods", help="comma-separated (default: every method below but the ablation's; equivreg(search) only on the scan suites and speed): equivreg, equivreg+icp, equivreg(verify), equivreg(features), "
                        "equivreg(axes), icp, icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, pca. equivreg is register's default "
-                       "(feature and principal-axes hypotheses, polished and verified), equivreg+icp the best few refined by ICP on every point, "
+                       "(feature and principal-axes hypotheses, polished and verified; FPFH-RANSAC poses too when the fit is poor), equivreg+icp with --refine icp (the best "
+                       f"{defaults.ICP_POSES} distinct poses refined by point-to-plane ICP on up to {defaults.ICP_POINTS} points), "
                        f"equivreg(search) with {SEARCH_SET} more hypotheses spread over all rotations (default on the scan suites and speed); "
                        "unrefined closed forms: equivreg(verify) the same hypotheses, equivreg(features) the paper's method alone, "
                        "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; "

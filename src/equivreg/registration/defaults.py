@@ -109,4 +109,4 @@ INLIER_THRESHOLD = ICP_THRESHOLD
 #: Below this fitness the clouds barely overlap after the transform: not reliable.
 RELIABLE_FITNESS = 0.3
 #: Above this inlier RMSE, as a fraction of the inlier threshold, the fit is loose: not reliable.
-RELIABLE_RMSE = 0.5
+RELIABLE_RMSE = 0.51  # calibrated: benchmarks/calibrate_reliable.py (docs/tuning.md)
