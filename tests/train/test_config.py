@@ -23,6 +23,7 @@ from equivreg.train import StageConfig, load_config
         ("[stage2]\nlr = 1e-3\nlr_min = 1e-2", "stage2.lr_min = 0.01: must lie in [0, lr] = [0, 0.001]"),
         ("seed = -1", "seed = -1: must be an integer in [0, 4294967295]"),
         ("compile = 1", "compile = 1: must be true or false"),
+        ("[stage2]\noccupancy_balanced = 'yes'", "stage2.occupancy_balanced = 'yes': must be true or false"),
         ("[data]\nsources = 'procedural:8'", "data.sources = 'procedural:8': must be a list of strings"),
         ("[data]\nsources = []", "data.sources = []: name at least one source"),
         ("[val]\npoints = 20", "val.points = 20: must be an integer in [21, 100000]"),
@@ -34,6 +35,15 @@ def test_bad_settings_name_the_file_the_field_and_the_range(tmp_path, text, mess
     path.write_text(f"preset = 'tiny'\n{text}\n")
     with pytest.raises(InputError, match=f"^{re.escape(f'{path}: {message}')}"):
         load_config(path)
+
+
+def test_the_training_recipes_kept_under_training_load():
+    from pathlib import Path
+
+    configs = sorted((Path(__file__).resolve().parents[2] / "training").glob("*/config.toml"))
+    assert configs, "no recipe configs under training/"
+    loaded = {p.parent.name: load_config(p) for p in configs}
+    assert loaded["tiny-bal"].stage2.occupancy_balanced and not loaded["tiny-lite"].stage2.occupancy_balanced
 
 
 def test_numbers_of_the_right_kind_are_taken():
