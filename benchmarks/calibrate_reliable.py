@@ -20,6 +20,7 @@ import numpy as np
 
 from equivreg.data.sampling import evenly_spaced
 from equivreg.evaluate.benchmark import _evaluate, _wrong, make_cases
+from equivreg.evaluate.metrics import flag_rates
 from equivreg.registration import defaults, register_many
 
 PAGE_LIMITS = (20, 30, 40, 60, 100)
@@ -41,11 +42,10 @@ def statistics(cases, refine: str) -> list[dict]:
             for c, r, s in zip(cases, results, scores)]
 
 
-def flag_rates(rows: list[dict], rmse: float) -> tuple[float, float]:
-    """(catch, false flag) with ``RELIABLE_RMSE = rmse`` and the other checks as shipped."""
-    wrong = np.array([r["wrong"] for r in rows])
-    flag = np.array([r["ambiguous"] or r["fitness"] < defaults.RELIABLE_FITNESS or r["rmse_ratio"] > rmse for r in rows])
-    return (float(flag[wrong].mean()) if wrong.any() else float("nan")), (float(flag[~wrong].mean()) if (~wrong).any() else float("nan"))
+def rates_at(rows: list[dict], rmse: float) -> dict[str, float | None]:
+    """:func:`~equivreg.evaluate.metrics.flag_rates` with ``RELIABLE_RMSE = rmse``, the other checks as shipped."""
+    flagged = [r["ambiguous"] or r["fitness"] < defaults.RELIABLE_FITNESS or r["rmse_ratio"] > rmse for r in rows]
+    return flag_rates(flagged, [r["wrong"] for r in rows])
 
 
 def report(name: str, rows: list[dict]) -> None:
@@ -53,7 +53,8 @@ def report(name: str, rows: list[dict]) -> None:
     print(f"\n{name}: {len(rows)} pairs, {wrong.sum()} wrong")
     print("  RELIABLE_RMSE  catch  false flag")
     for t in sorted({*RMSE_CANDIDATES, defaults.RELIABLE_RMSE}):
-        c, f = flag_rates(rows, t)
+        rates = rates_at(rows, t)
+        c, f = (float("nan") if rates[k] is None else rates[k] for k in ("flag_catches", "flag_false"))
         print(f"  {t:.2f}{' (now)' if t == defaults.RELIABLE_RMSE else '      '}    {c:.2f}   {f:.2f}")
     for key in ("fitness", "rmse_ratio"):
         v = np.array([r[key] for r in rows])
