@@ -192,14 +192,15 @@ def _benchmark_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparse
         "partial protocol) (ModelNet40 subset; --dataset modelnet10 for the ModelNet10 test split; --asymmetric drops "
         "the symmetric classes), virtual-views (two virtual depth scans of a ModelNet10 mesh 30-90 deg apart), scan-to-model "
         "(one scan against the whole surface), 7scenes-resample, 7scenes-partial (frame gaps 1, 10, 25, 45), 3dmatch (with "
-        "registration recall), "
+        "registration recall; 1024 points of each fragment), 3dmatch-whole (the same pairs, whole fragments, against the field's "
+        "5 cm FPFH-RANSAC pipeline; slow, not part of all), "
         "ablation-neighbours (kNN vs ball), speed, or all (every suite; writes docs/results.md with the plots). "
         "Pairs follow the paper's protocol: random axis, angle uniform up to each column's maximum, plus a random "
         "translation. Data: $EQUIVREG_DATA or ../shared/data.",
     )
     bench.add_argument("suite", help="a suite name, speed, or all")
     bench.add_argument("--methods", help="comma-separated (default: every method below but the ablation's; equivreg(search) only on the scan suites and speed): equivreg, equivreg+icp, equivreg(verify), equivreg(features), "
-                       "equivreg(axes), icp, icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, pca. equivreg is register's default "
+                       "equivreg(axes), icp, icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, fpfh-ransac-5cm+icp (metric scans), pca. equivreg is register's default "
                        "(feature and principal-axes hypotheses, polished and verified; FPFH-RANSAC poses too when the fit is poor), equivreg+icp with --refine icp (the best "
                        f"{defaults.ICP_POSES} distinct poses refined by point-to-plane ICP on up to {defaults.ICP_POINTS} points), "
                        f"equivreg(search) with {SEARCH_SET} more hypotheses spread over all rotations (default on the scan suites and speed); "
@@ -507,7 +508,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
-    from .evaluate import SUITES, format_quoted, format_speed, format_suite, plot_suite, run_speed, run_suite, write_json
+    from .evaluate import SUITES, WHOLE_FRAGMENTS, format_quoted, format_speed, format_suite, plot_suite, run_speed, run_suite, write_json
 
     if args.suite == "all" or args.plot:
         _need("matplotlib", "bench", "benchmark plots")
@@ -532,8 +533,8 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
 
     if args.suite == "all":
         return _benchmark_all(args, one, weights)
-    if args.suite not in (*SUITES, "speed"):
-        raise InputError(f"unknown suite {args.suite!r}: choose from {', '.join((*SUITES, 'speed', 'all'))}")
+    if args.suite not in (*SUITES, WHOLE_FRAGMENTS, "speed"):
+        raise InputError(f"unknown suite {args.suite!r}: choose from {', '.join((*SUITES, WHOLE_FRAGMENTS, 'speed', 'all'))}")
     res = one(args.suite)
     print(format_speed(res) if args.suite == "speed" else format_suite(res))
     quoted = format_quoted(args.suite)

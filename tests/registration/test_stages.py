@@ -6,7 +6,7 @@ from equivreg import InputError, register
 from equivreg.cloud import estimate_normals, point_spacing, principal_frames, relative_gap
 from equivreg.registration import defaults, pipeline, scoring, verification
 from equivreg.geometry import random_rotation, rotation_error_deg
-from equivreg.registration import descriptor_poses
+from equivreg.registration import Proposal, descriptor_poses
 from equivreg.registration import alignment_score, feature_signed_axes, frame_rotations, polish, search_rotations, select, verify
 from equivreg.registration.defaults import MIN_GAP, SPIN_GAP, SPINS
 from equivreg.registration.hypotheses import axes_rotations
@@ -161,7 +161,7 @@ def test_widening_polishes_each_hypothesis_once_and_refines_the_best(monkeypatch
 
     def propose(s, t, normals):  # one full pose, the truth: it must win and be named after the search
         proposed.append(len(s))
-        return truth[None]
+        return Proposal(truth[None])
 
     def refine(poses):
         refined.append(len(poses))
@@ -439,5 +439,5 @@ def test_widening_with_nothing_to_add_keeps_the_first_ranking():
     src, tgt, _ = _terrain_crops(5)
     frames = frame_rotations(*principal_frames(src), *principal_frames(tgt))
     plain = verify(src, tgt, frames)
-    empty = verify(src, tgt, frames, widen=np.zeros((0, 3, 3)), propose=lambda s, t, n: np.zeros((0, 4, 4)))
+    empty = verify(src, tgt, frames, widen=np.zeros((0, 3, 3)), propose=lambda s, t, n: Proposal(np.zeros((0, 4, 4))))
     assert empty.widened and empty.proposed == 0 and empty.best == plain.best and np.allclose(empty.rotations, plain.rotations)

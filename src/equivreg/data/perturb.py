@@ -274,18 +274,20 @@ def scan_to_model_pair(
 
 
 def fragment_pair(
-    scene, gt, rng: np.random.Generator, *, max_angle_deg: float = 180.0, n: int = 1024, condition: str = "3dmatch",
+    scene, gt, rng: np.random.Generator, *, max_angle_deg: float = 180.0, n: int | None = 1024, condition: str = "3dmatch",
 ) -> RegistrationPair:
     """Fragments ``gt.j`` (source) and ``gt.i`` of a :class:`~equivreg.data.scans.ThreeDMatchScene`'s
     ground-truth pair ``gt`` (a :class:`~equivreg.data.scans.FragmentPair`), aligned by it, then
-    :func:`aligned_pair` (the same draws of ``rng``: the same pair as sampling there).
+    :func:`aligned_pair` (the same draws of ``rng``: the same pair as sampling there); ``n``: points
+    drawn from each fragment (``None``: all of them).
 
     ``meta``: ``fragments`` ``(i, j)``, ``information`` (``gt.info``'s ``[6, 6]`` matrix or ``None``) and
     ``source_from_fragment``, the ``[4, 4]`` map from fragment ``j``'s own coordinates into the pair's
     source frame, which turns an estimate back into the fragments' frames.
     """
-    src = random_sample(gt.apply(scene.fragment(gt.j)), n, rng)
-    tgt = random_sample(scene.fragment(gt.i), n, rng)
+    src, tgt = gt.apply(scene.fragment(gt.j)), scene.fragment(gt.i)
+    if n is not None:  # else the whole fragments
+        src, tgt = random_sample(src, n, rng), random_sample(tgt, n, rng)
     pair = aligned_pair(src, tgt, rng, max_angle_deg=max_angle_deg, n=None, condition=condition)
     fit = kabsch(torch.from_numpy(src), torch.from_numpy(pair.source))  # aligned_pair moved src rigidly, row by row
     frame = np.eye(4)

@@ -25,7 +25,9 @@ equivreg's comes from its refinement, or is the centroids' offset unrefined). Su
   (:func:`frame_gap_pairs`);
 * ``3dmatch``: 3DMatch fragment pairs of ``gt.log``, aligned by the ground truth, then rotated apart
   (:func:`~equivreg.data.perturb.fragment_pair`); scored also by 3DMatch's registration recall in the
-  fragments' frames (:func:`~equivreg.evaluate.metrics.summarize_registration`);
+  fragments' frames (:func:`~equivreg.evaluate.metrics.summarize_registration`), on 1024 points of
+  each fragment; ``3dmatch-whole`` (run by name only): the same pairs whole, ~20k points each, with
+  the field's FPFH-RANSAC pipeline at 5 cm beside (``fpfh-ransac-5cm+icp``);
 * ``ablation-neighbours``: kNN vs ball neighbourhoods (k = 20, the supplement's radius 0.2 in the
   unit cube) with the same weights, on copies / noise / density at 180°.
 
@@ -53,7 +55,7 @@ from .metrics import (
     chamfer_right, flag_rates, modified_chamfer, rotation_errors, summarize, summarize_registration, transformation_rmse, translation_errors,
 )
 
-__all__ = ["Case", "SUITES", "ANGLES", "SYMMETRIC_CLASSES", "FRAME_GAPS", "data_root", "make_cases", "frame_gap_pairs", "fragment_error",
+__all__ = ["Case", "SUITES", "WHOLE_FRAGMENTS", "ANGLES", "SYMMETRIC_CLASSES", "FRAME_GAPS", "data_root", "make_cases", "frame_gap_pairs", "fragment_error",
            "run_suite", "run_speed"]
 
 ANGLES = (0, 30, 60, 90, 120, 150, 180)
@@ -61,6 +63,10 @@ SUITES = (
     "modelnet-copies", "modelnet-noise", "modelnet-density", "modelnet-resample", "modelnet-partial", "virtual-views", "scan-to-model",
     "7scenes-resample", "7scenes-partial", "3dmatch", "ablation-neighbours",
 )
+#: Run by name only (not by ``all``: minutes per pair and method): 3DMatch's fragment pairs whole
+#: (~20k points each), as the field registers them, against the field's own FPFH-RANSAC pipeline.
+WHOLE_FRAGMENTS = "3dmatch-whole"
+WHOLE_FRAGMENT_METHODS = ("equivreg", "equivreg+icp", "fpfh-ransac+icp", "fpfh-ransac-5cm+icp")
 #: The suites of virtual scans of meshes (objects in the unit cube, not metres).
 VIRTUAL_SUITES = ("virtual-views", "scan-to-model")
 #: ``virtual-views``: the angle between a pair's two viewpoints, uniform in this range per pair (the
@@ -282,21 +288,22 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
         return _virtual_cases(suite, angles, limit, rng)
     if suite in ("7scenes-resample", "7scenes-partial"):
         return _seven_scenes_cases(suite, angles, limit, rng)
-    if suite == "3dmatch":
+    if suite in ("3dmatch", WHOLE_FRAGMENTS):
         from ..data.scans import ThreeDMatchScene
 
         scenes = [ThreeDMatchScene(p) for p in sorted((data_root() / "3dmatch").iterdir()) if p.is_dir()]
         pairs = [(scene, fp) for scene in scenes for fp in scene.gt_pairs()]
         chosen = evenly_spaced(len(pairs), limit)
-        label = f"3DMatch fragments of {len(scenes)} scenes ({len(chosen)} of {len(pairs)} ground-truth pairs)"
+        label = (f"3DMatch fragments of {len(scenes)} scenes ({len(chosen)} of {len(pairs)} ground-truth pairs"
+                 f"{', whole fragments' if suite == WHOLE_FRAGMENTS else ', 1024 points of each'})")
         cases = []
         for k in chosen:
             scene, fp = pairs[k]
             for angle in angles:
-                pair = fragment_pair(scene, fp, rng, max_angle_deg=float(angle), condition="3dmatch")
-                cases.append(Case(_shift(pair, rng), float(angle), scene.name, _dense(pair.source, rng), "3dmatch", scan=True))
+                pair = fragment_pair(scene, fp, rng, max_angle_deg=float(angle), condition=suite, n=None if suite == WHOLE_FRAGMENTS else 1024)
+                cases.append(Case(_shift(pair, rng), float(angle), scene.name, _dense(pair.source, rng), suite, scan=True))
         return cases, label
-    raise InputError(f"unknown suite {suite!r}: choose from {', '.join(SUITES)} (or all, speed)")
+    raise InputError(f"unknown suite {suite!r}: choose from {', '.join(SUITES)}, {WHOLE_FRAGMENTS} (or all, speed)")
 
 
 def _chamfer(case: Case, R: np.ndarray, t: np.ndarray, target: np.ndarray) -> float:
@@ -447,6 +454,8 @@ def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tup
     if methods is None:
         if suite == "ablation-neighbours":
             methods = ("equivreg(knn)", "equivreg(ball)")
+        elif suite == WHOLE_FRAGMENTS:
+            methods = WHOLE_FRAGMENT_METHODS
         else:
             methods = (scan_methods(weights) if suite.startswith(("7scenes", "3dmatch"))
                        else _with_search() if suite in VIRTUAL_SUITES else DEFAULT_METHODS)

@@ -1,9 +1,10 @@
 """Registration methods compared on identical pairs: equivreg and the classical baselines (Open3D).
 
 Every method maps ``(source [N, 3], target [M, 3])`` to a 4x4 transform with target ≈ T·source.
-Parameters of the classical methods are set once from the target's point spacing ``d̄``
+Parameters of the classical methods (but ``fpfh-ransac-5cm+icp``) are set once from the target's point spacing ``d̄``
 (:func:`~equivreg.cloud.point_spacing`), so one setting fits ModelNet shapes and metric scans alike
-(tuned once on ModelNet40 noisy copies at 180°, then frozen):
+(tuned once on ModelNet40 noisy copies at 180°, then frozen); FPFH matching sees at most
+``DESCRIPTOR_POINTS`` of each cloud (farthest-point sampled), as ``register``'s descriptor poses do:
 
 ==================  ==========================================================================
 ``icp``             point-to-point ICP from the identity, threshold 0.5 × the cloud's RMS radius
@@ -14,6 +15,8 @@ Parameters of the classical methods are set once from the target's point spacing
 ``fgr``             Fast Global Registration on the same FPFH features, maximum correspondence
                     distance 3 d̄
 ``fpfh-ransac+icp`` ``fpfh-ransac`` refined by point-to-plane ICP (threshold 3 d̄)
+``fpfh-ransac-5cm+icp`` the field's 3DMatch pipeline in metres (scans only): Open3D's tutorial
+                    settings on a 5 cm voxel grid, then point-to-plane ICP on every point
 ``pca``             principal axes of both clouds, signs fixed by the third moment along each axis
 ``equivreg``        ``register``'s default (batched, one forward pass per point count): the feature
                     alignment and the principal-frame hypotheses, each polished by 5 point-to-plane
@@ -97,10 +100,21 @@ def _fpfh(points: np.ndarray, d: float):
     return pc, feat
 
 
+def _described(points: np.ndarray) -> np.ndarray:
+    """Up to ``DESCRIPTOR_POINTS`` of a cloud, farthest-point sampled: the density ``register``
+    matches descriptors at (whole 3DMatch fragments: ~20k points, 4096 kept)."""
+    from ..registration.encode import described_on
+    from ..registration.inputs import Cloud
+    from ..registration.options import Sampling
+
+    return described_on(Cloud(points, None), Sampling.FPS, 0).points
+
+
 def fpfh_ransac(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     import open3d as o3d
 
     reg = o3d.pipelines.registration
+    source, target = _described(source), _described(target)
     d = point_spacing(target)
     (ps, fs), (pt, ft) = _fpfh(source, d), _fpfh(target, d)
     result = reg.registration_ransac_based_on_feature_matching(
@@ -109,6 +123,34 @@ def fpfh_ransac(source: np.ndarray, target: np.ndarray) -> np.ndarray:
         reg.RANSACConvergenceCriteria(100_000, 0.999),
     )
     return np.asarray(result.transformation)
+
+
+#: Open3D's global-registration tutorial and 3DMatch settings, in metres (scans only): a 5 cm voxel
+#: grid, normals within 2 voxels (30 neighbours), FPFH within 5 (100), RANSAC inliers within 1.5.
+VOXEL_M = 0.05
+
+
+def fpfh_ransac_5cm_icp(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """FPFH-RANSAC as the field runs it on 3DMatch (:data:`VOXEL_M`), then point-to-plane ICP on every
+    point within 0.4 voxels (the tutorial's refinement)."""
+    import open3d as o3d
+
+    reg, kd = o3d.pipelines.registration, o3d.geometry.KDTreeSearchParamHybrid
+
+    def prepared(points: np.ndarray):  # noqa: ANN202
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64))).voxel_down_sample(VOXEL_M)
+        pc.estimate_normals(kd(radius=2 * VOXEL_M, max_nn=30))
+        return pc, reg.compute_fpfh_feature(pc, kd(radius=5 * VOXEL_M, max_nn=100))
+
+    (ps, fs), (pt, ft), near = prepared(source), prepared(target), 1.5 * VOXEL_M
+    coarse = reg.registration_ransac_based_on_feature_matching(
+        ps, pt, fs, ft, True, near, reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(near)],
+        reg.RANSACConvergenceCriteria(100_000, 0.999),
+    ).transformation
+    full_s, full_t = (o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(c, dtype=np.float64))) for c in (source, target))
+    full_t.estimate_normals(kd(radius=2 * VOXEL_M, max_nn=30))
+    return np.asarray(reg.registration_icp(full_s, full_t, 0.4 * VOXEL_M, coarse, reg.TransformationEstimationPointToPlane()).transformation)
 
 
 def fgr(source: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -163,6 +205,7 @@ METHODS: dict[str, Method] = {
     "fpfh-ransac": Method("fpfh-ransac", _per_pair(fpfh_ransac)),
     "fgr": Method("fgr", _per_pair(fgr)),
     "fpfh-ransac+icp": Method("fpfh-ransac+icp", _per_pair(_then_icp(fpfh_ransac))),
+    "fpfh-ransac-5cm+icp": Method("fpfh-ransac-5cm+icp", _per_pair(fpfh_ransac_5cm_icp)),
     "pca": Method("pca", _per_pair(pca)),
 }
 DEFAULT_METHODS = ("equivreg", "equivreg+icp", "equivreg(verify)", "equivreg(features)", "equivreg(axes)", "icp", "icp-plane", "fpfh-ransac", "fgr", "fpfh-ransac+icp", "pca")

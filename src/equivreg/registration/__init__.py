@@ -29,7 +29,8 @@ _LAZY = {
     "Evaluation": ".evaluation", "evaluate": ".evaluation",
     "Hypotheses": ".hypotheses", "feature_signed_axes": ".hypotheses", "frame_rotations": ".hypotheses",
     "pair_hypotheses": ".hypotheses", "search_rotations": ".hypotheses",
-    "descriptor_poses": ".correspondence", "fpfh": ".correspondence",
+    "descriptor_poses": ".correspondence", "descriptor_matches": ".correspondence", "descriptor_proposal": ".correspondence",
+    "fpfh": ".correspondence", "Matches": ".correspondence", "Proposal": ".correspondence", "Proposer": ".verification",
     "Cloud": ".inputs", "CloudLike": ".inputs", "as_cloud": ".inputs", "as_points": ".inputs",
     "Align": ".options", "Precision": ".options", "Refine": ".options", "RegistrationOptions": ".options", "Sampling": ".options",
     "register": ".pipeline", "register_many": ".pipeline",
@@ -40,9 +41,9 @@ _LAZY = {
 }
 
 __all__ = [
-    "Align", "Cloud", "CloudLike", "Diagnostics", "Evaluation", "Hypotheses", "Precision", "Refine",
+    "Align", "Cloud", "CloudLike", "Diagnostics", "Evaluation", "Hypotheses", "Matches", "Precision", "Proposal", "Proposer", "Refine",
     "RegistrationOptions", "RegistrationResult", "RunnerUp", "Sampling", "Verified", "alignment_score", "as_cloud",
-    "as_points", "defaults", "descriptor_poses", "evaluate", "fpfh", "feature_signed_axes", "frame_rotations",
+    "as_points", "defaults", "descriptor_matches", "descriptor_poses", "descriptor_proposal", "evaluate", "fpfh", "feature_signed_axes", "frame_rotations",
     "icp", "polish", "pair_hypotheses", "rank", "refine_icp", "register", "register_many", "search_rotations",
     "select", "verify",
 ]

@@ -15,6 +15,10 @@ polish that follows does not depend on that.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import NamedTuple
+
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
@@ -24,7 +28,7 @@ from ..geometry import kabsch
 from . import defaults
 from .scoring import distinct_poses
 
-__all__ = ["fpfh", "descriptor_poses"]
+__all__ = ["fpfh", "descriptor_matches", "descriptor_poses", "descriptor_proposal", "Matches", "Proposal"]
 
 
 def fpfh(points: np.ndarray, spacing: float, normals: np.ndarray | None = None) -> np.ndarray:
@@ -46,6 +50,97 @@ def _matches(f_source: np.ndarray, f_target: np.ndarray) -> np.ndarray:
     return np.unique(np.r_[np.c_[np.arange(len(f_source)), to_target], np.c_[to_source, np.arange(len(f_target))]], axis=0)
 
 
+#: Trial × match residuals computed at once (elements): 64 MB of doubles, whatever the matches.
+_BLOCK = 1 << 23
+#: Triples of matches drawn at once by :meth:`Matches.poses`.
+_DRAW_BLOCK = 1 << 16
+
+
+def _squared_residuals(p: torch.Tensor, q: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor) -> Iterator[torch.Tensor]:
+    """``‖R p + t − q‖²`` ``[T', C]`` of every trial's pose ``[T, 3, 3]``, ``[T, 3]`` and every match ``p, q``
+    ``[C, 3]``, in blocks of trials: ``‖p‖² + ‖q‖² + ‖t‖² + 2 (Rᵀt)·p − 2 t·q − 2 vec(R)·vec(q pᵀ)``, one
+    matrix product per block."""
+    per_match = torch.cat([p, q, (q[:, :, None] * p[:, None, :]).reshape(-1, 9)], dim=1)  # [C, 15]
+    per_trial = torch.cat([2 * torch.einsum("tji,tj->ti", rotation, translation), -2 * translation,
+                           -2 * rotation.reshape(-1, 9)], dim=1)  # [T, 15]
+    lengths, shifts = (p * p).sum(1) + (q * q).sum(1), (translation**2).sum(1, keepdim=True)
+    rows = max(1, _BLOCK // len(p))
+    for start in range(0, len(per_trial), rows):
+        square = per_trial[start : start + rows] @ per_match.T  # completed in place
+        square += lengths
+        square += shifts[start : start + rows]
+        yield square
+
+
+@dataclass(frozen=True)
+class Matches:
+    """FPFH matches of two clouds (:func:`descriptor_matches`): the matched points, centred on each
+    cloud's centroid, and the distance within which a pose explains a match."""
+
+    source: torch.Tensor  # [C, 3], source points minus the source centroid
+    target: torch.Tensor  # [C, 3], their matches minus the target centroid
+    source_centre: np.ndarray  # [3]
+    target_centre: np.ndarray  # [3]
+    radius: float  # RANSAC_INLIER target point spacings
+
+    def support(self, transforms: np.ndarray) -> np.ndarray:
+        """How many matches each pose ``[K, 4, 4]`` (``target ≈ T·source``) explains: ``[K]`` counts."""
+        T = torch.from_numpy(np.asarray(transforms, dtype=np.float64).reshape(-1, 4, 4))
+        R = T[:, :3, :3]  # in centred coordinates the translation is t + R c_s − c_t
+        t = T[:, :3, 3] + R @ torch.from_numpy(self.source_centre) - torch.from_numpy(self.target_centre)
+        return torch.cat([(block <= self.radius**2).sum(dim=1) for block in _squared_residuals(self.source, self.target, R, t)]).numpy()
+
+    def _consistent_triples(self, trials: int, seed: int) -> torch.Tensor:
+        """Up to ``trials`` seeded draws ``[T, 3]`` of three matches whose source and target triangles
+        have sides within ``EDGE_SIMILARITY`` of each other (Open3D's edge-length checker), from at most
+        ``RANSAC_DRAWS`` draws: a rigid pose keeps every length, so the others cannot be right. (A
+        repeated match makes a degenerate triple, which nothing supports.)"""
+        rng, kept, found = np.random.default_rng(seed), [], 0
+        for start in range(0, defaults.RANSAC_DRAWS, _DRAW_BLOCK):
+            picks = torch.from_numpy(rng.integers(0, len(self.source), size=(min(_DRAW_BLOCK, defaults.RANSAC_DRAWS - start), 3)))
+            sides = [(x[picks] - x[picks].roll(1, dims=1)).norm(dim=2) for x in (self.source, self.target)]  # [D, 3] each
+            ok = (torch.minimum(*sides) >= defaults.EDGE_SIMILARITY * torch.maximum(*sides)).all(dim=1)
+            kept.append(picks[ok][: trials - found])
+            found += len(kept[-1])
+            if found == trials:
+                break
+        return torch.cat(kept)
+
+    def poses(self, *, count: int = defaults.DESCRIPTOR_POSES, trials: int = defaults.RANSAC_TRIALS, seed: int = 0) -> np.ndarray:
+        """Up to ``count`` distinct poses ``[K, 4, 4]``, best supported first, by a seeded RANSAC of
+        ``trials`` draws of three matches, each refitted to the matches it explains."""
+        p, q, radius_sq = self.source, self.target, self.radius**2
+        if len(p) < 3:
+            return np.zeros((0, 4, 4))
+        picks = self._consistent_triples(trials, seed)
+        fits = kabsch(p[picks], q[picks])  # per trial: [T, 3, 3], [T, 3]
+        support = torch.cat([(block <= radius_sq).sum(dim=1) for block in _squared_residuals(p, q, fits.rotation, fits.translation)])
+        # best supported first; centred, a trial's translation is where it moves the source's centroid
+        order = [k for k in torch.argsort(support, descending=True, stable=True).tolist() if support[k] >= 3]
+        chosen = distinct_poses(fits.rotation.numpy(), fits.translation.numpy(), order, count, self.radius)
+        inliers = [next(_squared_residuals(p, q, fits.rotation[k : k + 1], fits.translation[k : k + 1]))[0] <= radius_sq for k in chosen]
+        refits = [kabsch(p[mask], q[mask]) for mask in inliers]  # each trial refitted to the matches it explains
+        T = torch.eye(4, dtype=torch.float64).repeat(len(chosen), 1, 1)
+        c_s, c_t = torch.from_numpy(self.source_centre), torch.from_numpy(self.target_centre)
+        for T_k, fit in zip(T, refits):
+            T_k[:3, :3] = fit.rotation
+            T_k[:3, 3] = fit.translation + c_t - fit.rotation @ c_s
+        return T.numpy()
+
+
+def descriptor_matches(source: np.ndarray, target: np.ndarray, *,
+                       normals: tuple[np.ndarray | None, np.ndarray | None] = (None, None)) -> Matches:
+    """The FPFH matches of ``source`` ``[N, 3]`` and ``target`` ``[M, 3]`` (``normals``: of each, where
+    known), descriptors and the inlier distance scaled by the target's point spacing."""
+    spacing = point_spacing(target) if min(len(source), len(target)) >= 3 else 0.0  # three matches fix a pose
+    c_s, c_t = source.mean(axis=0), target.mean(axis=0)  # centred: the squared distances cancel less
+    if spacing <= 0:
+        return Matches(torch.zeros(0, 3, dtype=torch.float64), torch.zeros(0, 3, dtype=torch.float64), c_s, c_t, 0.0)
+    matches = _matches(fpfh(source, spacing, normals[0]), fpfh(target, spacing, normals[1]))
+    return Matches(torch.from_numpy(source[matches[:, 0]] - c_s), torch.from_numpy(target[matches[:, 1]] - c_t), c_s, c_t,
+                   defaults.RANSAC_INLIER * spacing)
+
+
 def descriptor_poses(source: np.ndarray, target: np.ndarray, *, normals: tuple[np.ndarray | None, np.ndarray | None] = (None, None),
                      count: int = defaults.DESCRIPTOR_POSES, trials: int = defaults.RANSAC_TRIALS, seed: int = 0) -> np.ndarray:
     """Up to ``count`` distinct poses ``[K, 4, 4]`` (``target ≈ T·source``), best supported first, from
@@ -58,32 +153,20 @@ def descriptor_poses(source: np.ndarray, target: np.ndarray, *, normals: tuple[n
     >>> T.shape[1:], bool(np.abs(T[0, :3, :3] - R).max() < 0.05), bool(np.abs(T[0, :3, 3] - 1.0).max() < 0.05)  # near: to be polished
     ((4, 4), True, True)
     """
-    spacing = point_spacing(target) if min(len(source), len(target)) >= 3 else 0.0  # three matches fix a pose
-    if spacing <= 0:
-        return np.zeros((0, 4, 4))
-    matches = _matches(fpfh(source, spacing, normals[0]), fpfh(target, spacing, normals[1]))
-    if len(matches) < 3:
-        return np.zeros((0, 4, 4))
-    c_s, c_t = source.mean(axis=0), target.mean(axis=0)  # centred: the squared distances below cancel less
-    p, q = torch.from_numpy(source[matches[:, 0]] - c_s), torch.from_numpy(target[matches[:, 1]] - c_t)  # [C, 3]
-    # three matches per trial (a repeated one makes a degenerate trial, which nothing supports)
-    picks = torch.from_numpy(np.random.default_rng(seed).integers(0, len(matches), size=(trials, 3)))
-    fits = kabsch(p[picks], q[picks])  # per trial: [T, 3, 3], [T, 3]
-    # ‖R p + t − q‖² = ‖p‖² + ‖q‖² + ‖t‖² + 2 (Rᵀt)·p − 2 t·q − 2 vec(R)·vec(q pᵀ): one matrix product for all trials
-    per_match = torch.cat([p, q, (q[:, :, None] * p[:, None, :]).reshape(-1, 9)], dim=1)  # [C, 15]
-    per_trial = torch.cat([2 * torch.einsum("tji,tj->ti", fits.rotation, fits.translation), -2 * fits.translation,
-                           -2 * fits.rotation.reshape(-1, 9)], dim=1)  # [T, 15]
-    square = per_trial @ per_match.T  # [T, C], completed in place (4000 x C doubles: 65 MB at 1024 points)
-    square += (p * p).sum(1) + (q * q).sum(1)
-    square += (fits.translation ** 2).sum(1, keepdim=True)
-    inliers = square <= (defaults.RANSAC_INLIER * spacing) ** 2
-    support = inliers.sum(dim=1)
-    # best supported first; centred, a trial's translation is where it moves the source's centroid
-    order = [k for k in torch.argsort(support, descending=True, stable=True).tolist() if support[k] >= 3]
-    chosen = distinct_poses(fits.rotation.numpy(), fits.translation.numpy(), order, count, defaults.RANSAC_INLIER * spacing)
-    refits = [kabsch(p[inliers[k]], q[inliers[k]]) for k in chosen]  # each trial refitted to the matches it explains
-    T = torch.eye(4, dtype=torch.float64).repeat(len(chosen), 1, 1)
-    for T_k, fit in zip(T, refits):
-        T_k[:3, :3] = fit.rotation
-        T_k[:3, 3] = fit.translation + torch.from_numpy(c_t) - fit.rotation @ torch.from_numpy(c_s)
-    return T.numpy()
+    return descriptor_matches(source, target, normals=normals).poses(count=count, trials=trials, seed=seed)
+
+
+class Proposal(NamedTuple):
+    """What a proposer (``verify``'s ``propose``) returns: full poses ``[J, 4, 4]`` to polish and rank with
+    the other hypotheses, and optionally how many descriptor matches any poses ``[K, 4, 4]`` explain
+    (``[K]``), which then decides among the polished poses (:func:`~equivreg.registration.rank`)."""
+
+    poses: np.ndarray
+    support: Callable[[np.ndarray], np.ndarray] | None = None
+
+
+def descriptor_proposal(source: np.ndarray, target: np.ndarray, *, normals: tuple[np.ndarray | None, np.ndarray | None] = (None, None),
+                        seed: int = 0) -> Proposal:
+    """:func:`descriptor_poses` and the support of their matches, as a :class:`Proposal`."""
+    matches = descriptor_matches(source, target, normals=normals)
+    return Proposal(matches.poses(seed=seed), matches.support)

@@ -10,7 +10,7 @@ from __future__ import annotations
 __all__ = [
     "POINTS", "FPS_POOL", "BATCH_SIZE", "MAX_ENCODED_POINTS", "MAX_COORDINATE", "MAX_SEED", "MIN_GAP", "SPIN_GAP",
     "SPINS", "SEARCH_BASES", "SEARCH_POOL", "SEARCH_FIT", "FPFH_RADIUS", "FPFH_NEIGHBOURS", "DESCRIPTOR_POSES",
-    "RANSAC_TRIALS", "RANSAC_INLIER", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "CAP_AFTER",
+    "RANSAC_TRIALS", "RANSAC_DRAWS", "EDGE_SIMILARITY", "RANSAC_INLIER", "DESCRIPTOR_POINTS", "SUPPORT_TIE", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "CAP_AFTER",
     "MATCH_CAP", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO", "FIT_FLOOR", "ICP_THRESHOLD",
     "ICP_MAX_ITERATIONS", "ICP_POSES", "ICP_NORMAL_NEIGHBOURS", "ICP_POINTS", "ICP_TRANSLATION_EPS",
     "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE",
@@ -54,8 +54,18 @@ FPFH_NEIGHBOURS = 100
 DESCRIPTOR_POSES = 32
 #: ... this many seeded RANSAC trials of three matches, ...
 RANSAC_TRIALS = 4000
+#: ... triples of matches whose triangles agree (sides within this ratio: Open3D's edge-length checker)
+EDGE_SIMILARITY = 0.9
+#: ... among at most this many draws (on 3DMatch fragments ~0.2 % of the draws agree),
+RANSAC_DRAWS = 1_000_000
 #: ... a match supporting a pose within this many target point spacings (Open3D's 3DMatch setting).
 RANSAC_INLIER = 3.0
+#: Descriptors are computed on up to this many points of each input (farthest-point sampled), more
+#: than the scored ones where the input has them: Open3D's 5 cm grid of a 3DMatch fragment holds 4-5k.
+DESCRIPTOR_POINTS = 4096
+#: After descriptor poses were added, only the polished poses explaining at least 1 − SUPPORT_TIE of the
+#: most matches explained by any compete on fit.
+SUPPORT_TIE = 0.1
 
 # --- polishing (local refinement of every hypothesis) -------------------------------------------
 #: Point-to-plane Gauss-Newton steps per hypothesis.

@@ -20,7 +20,7 @@ from . import defaults
 from .inputs import Cloud
 from .options import RegistrationOptions, Sampling
 
-__all__ = ["Sampled", "sample", "encode"]
+__all__ = ["Sampled", "sample", "encode", "described_on"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,13 @@ def _sample(cloud: Cloud, n: int | None, sampling: Sampling, rng: np.random.Gene
     else:
         idx = random_indices(len(cloud.points), n, rng)
     return Cloud(cloud.points[idx], None if cloud.normals is None else cloud.normals[idx])
+
+
+def described_on(cloud: Cloud, sampling: Sampling, seed: int) -> Cloud:
+    """The points of an input that descriptor poses are matched on: up to ``DESCRIPTOR_POINTS`` of it
+    (all of a smaller cloud), denser than the scored sample where the input has more points."""
+    count = defaults.DESCRIPTOR_POINTS if len(cloud.points) > defaults.DESCRIPTOR_POINTS else None
+    return _sample(cloud, count, sampling, np.random.default_rng(seed))
 
 
 def sample(inputs: list[Cloud], pair_inputs: list[tuple[int, int]], labels: list[tuple[str, str]],

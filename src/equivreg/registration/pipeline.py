@@ -17,16 +17,16 @@ from ..cloud import principal_frames
 from ..errors import InputError
 from ..models import EquivRegModel, load_model
 from . import defaults
-from .correspondence import descriptor_poses
-from .encode import Sampled, encode, sample
+from .correspondence import Proposal, descriptor_poses, descriptor_proposal
+from .encode import Sampled, described_on, encode, sample
 from .evaluation import evaluate
 from .hypotheses import Hypotheses, pair_hypotheses
-from .inputs import CloudLike, read_inputs
+from .inputs import Cloud, CloudLike, read_inputs
 from .options import Align, Precision, RegistrationOptions, Refine
 from .refine import poses, refine_icp
 from .result import Diagnostics, RegistrationResult, RunnerUp
 from .scoring import Verified
-from .verification import verify
+from .verification import Proposer, verify
 
 __all__ = ["register", "register_many"]
 
@@ -70,7 +70,7 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
         src, tgt = sampled.verified_on[a], sampled.verified_on[b]
         icp = (lambda poses: refine_icp(inputs[a].points, inputs[b].points, poses)) if options.refine is Refine.ICP else None
         steps = 0 if options.refine is Refine.NONE else defaults.POLISH_STEPS
-        propose = (lambda s, t, n: descriptor_poses(s, t, normals=n, seed=options.seed)) if found.descriptors else None
+        propose = _proposer(inputs[a], inputs[b], options) if found.descriptors else None
         verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp, propose=propose,
                           normals=(src.normals, tgt.normals))
         return found, verified
@@ -83,6 +83,20 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
                for i in range(len(pair_inputs))]
     seconds = (time.perf_counter() - start) / len(pair_inputs)  # everything, refinement included
     return [dataclasses.replace(r, seconds=seconds) for r in results]
+
+
+def _proposer(source: Cloud, target: Cloud, options: RegistrationOptions) -> Proposer:
+    """Descriptor poses of a pair: on the scored clouds, or where an input has more points, on denser
+    samples of both (:func:`~equivreg.registration.encode.described_on`: FPFH of 1024 points of a room
+    describes metre-wide patches) — and only then with their matches' support, which at the scored
+    density chose worse than the fit alone (``SUPPORT_TIE`` in docs/tuning.md)."""
+    def propose(src: np.ndarray, tgt: np.ndarray, normals: tuple[np.ndarray, np.ndarray]) -> Proposal:
+        if len(source.points) <= len(src) and len(target.points) <= len(tgt):
+            return Proposal(descriptor_poses(src, tgt, normals=normals, seed=options.seed))
+        dense = [described_on(c, options.sampling, options.seed) for c in (source, target)]
+        return descriptor_proposal(dense[0].points, dense[1].points, normals=(dense[0].normals, dense[1].normals), seed=options.seed)
+
+    return propose
 
 
 def _result(i: int, found: Hypotheses, verified: Verified, sampled: Sampled, inputs, alignment, q_src: torch.Tensor,  # noqa: ANN001

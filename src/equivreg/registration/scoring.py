@@ -133,16 +133,23 @@ class Verified:
 
 
 def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray, *,
-         normals: tuple[np.ndarray, np.ndarray] | None = None, max_points: int = defaults.SCORE_POINTS) -> Verified:
+         normals: tuple[np.ndarray, np.ndarray] | None = None, max_points: int = defaults.SCORE_POINTS,
+         support: np.ndarray | None = None) -> Verified:
     """Score the poses ``[K, 3, 3]``, ``[K, 3]`` (:func:`select`; point-to-plane with ``normals``,
-    point distances breaking ties within ``TIE_RATIO``), keep the best, find its runner-up."""
+    point distances breaking ties within ``TIE_RATIO``), keep the best, find its runner-up.
+    ``support`` ``[K]``: how many descriptor matches each pose explains; then only the poses within
+    ``SUPPORT_TIE`` of the most supported compete, for the kept pose and for the runner-up (on partial
+    scans a pose that slides along a wall can fit the overlap better than the truth, which explains
+    a third as many matches)."""
     rotations, translations = np.asarray(rotations, dtype=np.float64), np.asarray(translations, dtype=np.float64)
-    best, scores = select(source, target, list(rotations), list(translations), max_points=max_points, normals=normals)
+    _, scores = select(source, target, list(rotations), list(translations), max_points=max_points, normals=normals)
+    candidates = range(len(scores)) if support is None else np.flatnonzero(support >= (1.0 - defaults.SUPPORT_TIE) * np.max(support))
+    best = min(candidates, key=scores.__getitem__)
     floor = defaults.FIT_FLOOR * float(np.sqrt(((target - target.mean(axis=0)) ** 2).sum(axis=1).mean()))
-    tied = [k for k, score in enumerate(scores) if score * defaults.TIE_RATIO <= scores[best] + floor]
+    tied = [int(k) for k in candidates if scores[k] * defaults.TIE_RATIO <= scores[best] + floor]
     if normals is not None and len(tied) > 1:  # surfaces cannot tell these apart; the samples may
         _, point_scores = select(source, target, list(rotations[tied]), list(translations[tied]), max_points=max_points)
         best = tied[int(np.argmin(point_scores))]
     angles = rotation_error_deg(torch.from_numpy(rotations), torch.from_numpy(rotations[best]).expand(len(rotations), 3, 3)).tolist()
-    others = [((scores[best] + floor) / (s + floor), angle) for s, angle in zip(scores, angles) if angle >= defaults.DISTINCT_DEG]
-    return Verified(rotations, translations, scores, best, best, max(others) if others else None)
+    others = [((scores[best] + floor) / (scores[k] + floor), angles[k]) for k in candidates if angles[k] >= defaults.DISTINCT_DEG]
+    return Verified(rotations, translations, scores, int(best), int(best), max(others) if others else None)

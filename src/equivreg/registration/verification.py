@@ -9,14 +9,16 @@ import numpy as np
 
 from ..cloud import estimate_normals, point_spacing
 from . import defaults
+from .correspondence import Proposal
 from .refine import Refiner, polish, poses
 from .scoring import Verified, distinct_poses, rank, scored_points, strided
 
 __all__ = ["verify", "Proposer"]
 
 
-#: More poses ``[J, 4, 4]`` from the two scored clouds and their normals (e.g. :func:`~equivreg.registration.descriptor_poses`).
-Proposer = Callable[[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]], np.ndarray]
+#: More poses from the two scored clouds and their normals, as a :class:`~equivreg.registration.Proposal`
+#: (e.g. :func:`~equivreg.registration.descriptor_proposal`).
+Proposer = Callable[[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]], Proposal]
 
 
 def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, steps: int = defaults.POLISH_STEPS,
@@ -68,28 +70,32 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     def aligned(rots: np.ndarray) -> np.ndarray:  # [k, 4, 4]: each rotation with the scored centroids aligned
         return poses(rots, tgt.mean(axis=0) - np.einsum("kij,j->ki", rots, src.mean(axis=0)))
 
-    starts = aligned(rotations)
+    def ranking(R: np.ndarray, t: np.ndarray) -> Verified:  # once widened, with the proposal's support
+        return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points,
+                    support=None if support is None else support(poses(R, t)))
+
+    starts, support = aligned(rotations), None
     R, t = polish(src, tgt, starts[:, :3, :3], translations=starts[:, :3, 3], target_normals=scored_normals[1], steps=steps,
                   spacing=spacing)
-    ranked = rank(src, tgt, R, t, normals=scored_normals, max_points=max_points)
+    ranked = ranking(R, t)
     widened = (widen is not None or propose is not None) and ranked.scores[ranked.best] > defaults.SEARCH_FIT * spacing
     proposed = 0
     if widened:  # a poor fit: the extra hypotheses too, ranked with the poses already polished
         turns = np.zeros((0, 3, 3)) if widen is None else np.asarray(widen, dtype=np.float64).reshape(-1, 3, 3)
-        found = propose(src, tgt, scored_normals) if propose is not None else np.zeros((0, 4, 4))
-        proposed = len(found)
-        extra = np.concatenate([aligned(turns), np.asarray(found, dtype=np.float64).reshape(-1, 4, 4)])
+        found = propose(src, tgt, scored_normals) if propose is not None else Proposal(np.zeros((0, 4, 4)))
+        proposed, support = len(found.poses), found.support
+        extra = np.concatenate([aligned(turns), np.asarray(found.poses, dtype=np.float64).reshape(-1, 4, 4)])
         if len(extra):
             R2, t2 = polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1],
                             steps=steps, spacing=spacing)
             starts, R, t = np.r_[starts, extra], np.r_[R, R2], np.r_[t, t2]
-            ranked = rank(src, tgt, R, t, normals=scored_normals, max_points=max_points)
+        ranked = ranking(R, t)
     origin = np.arange(len(R))
     if refine is not None:
         top = _best_distinct(ranked, src.mean(axis=0), defaults.ICP_POSES, defaults.ICP_THRESHOLD * spacing)
         refined = refine(poses(R[top], t[top]))  # on the whole clouds: judged among themselves, not against
         R, t, origin = refined[:, :3, :3], refined[:, :3, 3], top  # poses that fit only the scored subsample better
-        ranked = rank(src, tgt, R, t, normals=scored_normals, max_points=max_points)
+        ranked = ranking(R, t)
     kept = int(origin[ranked.best])
     return dataclasses.replace(ranked, hypothesis=kept, widened=widened, proposed=proposed, start=starts[kept])
 
