@@ -98,8 +98,8 @@ class Matches:
         rng, kept, found = np.random.default_rng(seed), [], 0
         for start in range(0, defaults.RANSAC_DRAWS, _DRAW_BLOCK):
             picks = torch.from_numpy(rng.integers(0, len(self.source), size=(min(_DRAW_BLOCK, defaults.RANSAC_DRAWS - start), 3)))
-            sides = [(x[picks] - x[picks].roll(1, dims=1)).norm(dim=2) for x in (self.source, self.target)]  # [D, 3] each
-            ok = (torch.minimum(*sides) >= defaults.EDGE_SIMILARITY * torch.maximum(*sides)).all(dim=1)
+            sides = [(x[picks] - x[picks].roll(1, dims=1)).square().sum(dim=2) for x in (self.source, self.target)]  # [D, 3]²
+            ok = (torch.minimum(*sides) >= defaults.EDGE_SIMILARITY**2 * torch.maximum(*sides)).all(dim=1)
             kept.append(picks[ok][: trials - found])
             found += len(kept[-1])
             if found == trials:
@@ -118,7 +118,9 @@ class Matches:
         # best supported first; centred, a trial's translation is where it moves the source's centroid
         order = [k for k in torch.argsort(support, descending=True, stable=True).tolist() if support[k] >= 3]
         chosen = distinct_poses(fits.rotation.numpy(), fits.translation.numpy(), order, count, self.radius)
-        inliers = [next(_squared_residuals(p, q, fits.rotation[k : k + 1], fits.translation[k : k + 1]))[0] <= radius_sq for k in chosen]
+        if not chosen:
+            return np.zeros((0, 4, 4))
+        inliers = torch.cat(list(_squared_residuals(p, q, fits.rotation[chosen], fits.translation[chosen]))) <= radius_sq
         refits = [kabsch(p[mask], q[mask]) for mask in inliers]  # each trial refitted to the matches it explains
         T = torch.eye(4, dtype=torch.float64).repeat(len(chosen), 1, 1)
         c_s, c_t = torch.from_numpy(self.source_centre), torch.from_numpy(self.target_centre)

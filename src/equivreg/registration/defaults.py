@@ -10,7 +10,7 @@ from __future__ import annotations
 __all__ = [
     "POINTS", "FPS_POOL", "BATCH_SIZE", "MAX_ENCODED_POINTS", "MAX_COORDINATE", "MAX_SEED", "MIN_GAP", "SPIN_GAP",
     "SPINS", "SEARCH_BASES", "SEARCH_POOL", "SEARCH_FIT", "FPFH_RADIUS", "FPFH_NEIGHBOURS", "DESCRIPTOR_POSES",
-    "RANSAC_TRIALS", "RANSAC_DRAWS", "EDGE_SIMILARITY", "RANSAC_INLIER", "DESCRIPTOR_POINTS", "SUPPORT_TIE", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "CAP_AFTER",
+    "RANSAC_TRIALS", "RANSAC_DRAWS", "EDGE_SIMILARITY", "RANSAC_INLIER", "DESCRIPTOR_POINTS", "DESCRIPTOR_POOL", "SUPPORT_TIE", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "CAP_AFTER",
     "MATCH_CAP", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO", "FIT_FLOOR", "ICP_THRESHOLD",
     "ICP_MAX_ITERATIONS", "ICP_POSES", "ICP_NORMAL_NEIGHBOURS", "ICP_POINTS", "ICP_TRANSLATION_EPS",
     "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE",
@@ -63,6 +63,8 @@ RANSAC_INLIER = 3.0
 #: Descriptors are computed on up to this many points of each input (farthest-point sampled), more
 #: than the scored ones where the input has them: Open3D's 5 cm grid of a 3DMatch fragment holds 4-5k.
 DESCRIPTOR_POINTS = 4096
+#: ... picked from about this many of its points (every ⌊N / DESCRIPTOR_POOL⌋-th: FPS costs N x 4096).
+DESCRIPTOR_POOL = 8192
 #: After descriptor poses were added, only the polished poses explaining at least 1 − SUPPORT_TIE of the
 #: most matches explained by any compete on fit.
 SUPPORT_TIE = 0.1

@@ -35,12 +35,13 @@ class Sampled:
     verified_on: dict[int, Cloud]
 
 
-def _sample(cloud: Cloud, n: int | None, sampling: Sampling, rng: np.random.Generator) -> Cloud:
-    """``n`` points of ``cloud`` (with their normals) by ``sampling``; all of them for ``None``."""
+def _sample(cloud: Cloud, n: int | None, sampling: Sampling, rng: np.random.Generator, pool_size: int | None = None) -> Cloud:
+    """``n`` points of ``cloud`` (with their normals) by ``sampling``; all of them for ``None``; FPS picks
+    from about ``pool_size`` of them (default ``FPS_POOL``)."""
     if n is None:
         return cloud
-    if sampling is Sampling.FPS:  # from every ⌊N / FPS_POOL⌋-th point (at least n of them): FPS costs N · n
-        pool = np.arange(0, len(cloud.points), max(1, len(cloud.points) // max(defaults.FPS_POOL, n)))
+    if sampling is Sampling.FPS:  # from every ⌊N / pool_size⌋-th point (at least n of them): FPS costs N · n
+        pool = np.arange(0, len(cloud.points), max(1, len(cloud.points) // max(pool_size or defaults.FPS_POOL, n)))
         idx = pool[farthest_point_indices(cloud.points[pool], n)]
     else:
         idx = random_indices(len(cloud.points), n, rng)
@@ -51,7 +52,7 @@ def described_on(cloud: Cloud, sampling: Sampling, seed: int) -> Cloud:
     """The points of an input that descriptor poses are matched on: up to ``DESCRIPTOR_POINTS`` of it
     (all of a smaller cloud), denser than the scored sample where the input has more points."""
     count = defaults.DESCRIPTOR_POINTS if len(cloud.points) > defaults.DESCRIPTOR_POINTS else None
-    return _sample(cloud, count, sampling, np.random.default_rng(seed))
+    return _sample(cloud, count, sampling, np.random.default_rng(seed), defaults.DESCRIPTOR_POOL)
 
 
 def sample(inputs: list[Cloud], pair_inputs: list[tuple[int, int]], labels: list[tuple[str, str]],
