@@ -33,7 +33,9 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     ``propose``: more full poses from the clouds (e.g. FPFH matches), both polished and ranked with the
     rest only when even the kept fit exceeds ``SEARCH_FIT`` of the target's point spacings (every
     hypothesis missed, as on a partial scan); :attr:`Verified.widened` says whether they were, and
-    :attr:`Verified.hypothesis` counts them after ``rotations`` (``widen``, then the proposals).
+    :attr:`Verified.hypothesis` counts them after ``rotations`` (``widen``, then the proposals). A
+    :class:`~equivreg.registration.Proposal` with a ``support`` then lets only the best-supported
+    polished (and refined) poses compete on fit (:func:`~equivreg.registration.rank`).
     ``refine`` (with ``steps > 0``; e.g. ICP on the whole clouds) refines the kept and the next best
     distinct polished poses (``ICP_POSES`` in all) further, and the best of those is kept — its
     runner-up judged among them too (on a 3DMatch pair the polished pose fitted
