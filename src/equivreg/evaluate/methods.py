@@ -138,7 +138,7 @@ def fpfh_ransac_5cm_icp(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     reg, kd = o3d.pipelines.registration, o3d.geometry.KDTreeSearchParamHybrid
 
     def prepared(points: np.ndarray):  # noqa: ANN202
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64))).voxel_down_sample(VOXEL_M)
+        pc = open3d_cloud(points).voxel_down_sample(VOXEL_M)
         pc.estimate_normals(kd(radius=2 * VOXEL_M, max_nn=30))
         return pc, reg.compute_fpfh_feature(pc, kd(radius=5 * VOXEL_M, max_nn=100))
 
@@ -148,7 +148,7 @@ def fpfh_ransac_5cm_icp(source: np.ndarray, target: np.ndarray) -> np.ndarray:
         [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(near)],
         reg.RANSACConvergenceCriteria(100_000, 0.999),
     ).transformation
-    full_s, full_t = (o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(c, dtype=np.float64))) for c in (source, target))
+    full_s, full_t = open3d_cloud(source), open3d_cloud(target)
     full_t.estimate_normals(kd(radius=2 * VOXEL_M, max_nn=30))
     return np.asarray(reg.registration_icp(full_s, full_t, 0.4 * VOXEL_M, coarse, reg.TransformationEstimationPointToPlane()).transformation)
 

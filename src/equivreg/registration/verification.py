@@ -91,7 +91,7 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
             R2, t2 = polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1],
                             steps=steps, spacing=spacing)
             starts, R, t = np.r_[starts, extra], np.r_[R, R2], np.r_[t, t2]
-        ranked = ranking(R, t)
+            ranked = ranking(R, t)
     origin = np.arange(len(R))
     if refine is not None:
         top = _best_distinct(ranked, src.mean(axis=0), defaults.ICP_POSES, defaults.ICP_THRESHOLD * spacing)
