@@ -133,8 +133,9 @@ def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparser
                      help="--pairs: pairs registered together; each batch's lines print as soon as it is done (default 16)")
     reg.add_argument("--refine", choices=("fast", "icp", "none"), default="fast",
                      help="fast (default): a few point-to-plane ICP steps for every hypothesis on up to --points "
-                     "points of each cloud before they are compared; icp: then point-to-plane ICP (small_gicp) on every point (up to "
-                     f"{defaults.ICP_POINTS}) from the {defaults.ICP_POSES} best distinct polished poses, the best refined one kept "
+                     "points of each cloud before they are compared; icp: then point-to-plane ICP (small_gicp) from the "
+                     f"{defaults.ICP_POSES} best distinct polished poses on up to {defaults.DESCRIPTOR_POINTS} points of each cloud, "
+                     f"the best refined one kept and refined again on every point (up to {defaults.ICP_POINTS}) "
                      "(better on scene scans, not on resampled shapes); none: the closed-form hypotheses as they are")
     _add_model_options(reg)
 
@@ -202,7 +203,7 @@ def _benchmark_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparse
     bench.add_argument("--methods", help="comma-separated (default: every method below but the ablation's; equivreg(search) only on the scan suites and speed): equivreg, equivreg+icp, equivreg(verify), equivreg(features), "
                        "equivreg(axes), icp, icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, fpfh-ransac-5cm+icp (metric scans), pca. equivreg is register's default "
                        "(feature and principal-axes hypotheses, polished and verified; FPFH-RANSAC poses too when the fit is poor), equivreg+icp with --refine icp (the best "
-                       f"{defaults.ICP_POSES} distinct poses refined by point-to-plane ICP on up to {defaults.ICP_POINTS} points), "
+                       f"{defaults.ICP_POSES} distinct poses refined by point-to-plane ICP, the best then on up to {defaults.ICP_POINTS} points), "
                        f"equivreg(search) with {SEARCH_SET} more hypotheses spread over all rotations (default on the scan suites and speed); "
                        "unrefined closed forms: equivreg(verify) the same hypotheses, equivreg(features) the paper's method alone, "
                        "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; "

@@ -32,17 +32,17 @@ def normalize_cloud(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return centred / scale, centroid, scale
 
 
-def _argmax_lexicographic(keys: list[np.ndarray], rtol: float) -> int:
-    """Index maximising ``keys[0]``, ties (within ``rtol``) broken by ``keys[1]``, then ``keys[2]``..."""
-    cand = None
+def _argmax_lexicographic(keys: list[np.ndarray], rtol: float, among: np.ndarray | None = None) -> int:
+    """Index maximising ``keys[0]``, ties (within ``rtol``) broken by ``keys[1]``, then ``keys[2]``...;
+    among the indices ``among`` only (ascending), where given; the first of any tie left."""
+    idx = np.arange(len(keys[0])) if among is None else among
     for key in keys:
-        k = key if cand is None else np.where(cand, key, -np.inf)
+        k = key[idx]
         top = k.max()
-        within = k >= top - rtol * abs(top)
-        cand = within if cand is None else cand & within
-        if np.count_nonzero(cand) == 1:
+        idx = idx[k >= top - rtol * abs(top)]
+        if len(idx) == 1:
             break
-    return int(np.flatnonzero(cand)[0])
+    return int(idx[0])
 
 
 def farthest_point_indices(points: np.ndarray, n: int, *, rtol: float = 1e-9) -> np.ndarray:
@@ -69,14 +69,18 @@ def farthest_point_indices(points: np.ndarray, n: int, *, rtol: float = 1e-9) ->
     chosen = np.empty(n, dtype=np.int64)
     chosen[0] = first
     d2 = ((centred - centred[first]) ** 2).sum(axis=1)  # squared distance to the chosen set
+    minus2, d2_new, tied = -2.0 * centred, np.empty_like(d2), np.empty(len(d2), dtype=bool)  # buffers: no temporaries
     for i in range(1, n):
         nxt = int(d2.argmax())
         top = d2[nxt]
-        if np.count_nonzero(d2 >= top - rtol * top) > 1:  # a tie: decide by the invariant keys
-            nxt = _argmax_lexicographic([d2, maha, r2], rtol)
+        if np.count_nonzero(np.greater_equal(d2, top - rtol * top, out=tied)) > 1:  # a tie: decide by the invariant keys
+            nxt = _argmax_lexicographic([maha, r2], rtol, np.flatnonzero(tied))
         chosen[i] = nxt
         # |x - c|² = |x|² - 2 x·c + |c|²: one mat-vec instead of an [N, 3] temporary
-        np.minimum(d2, r2 - 2.0 * (centred @ centred[nxt]) + r2[nxt], out=d2)
+        np.dot(minus2, centred[nxt], out=d2_new)
+        d2_new += r2
+        d2_new += r2[nxt]
+        np.minimum(d2, d2_new, out=d2)
     return chosen
 
 

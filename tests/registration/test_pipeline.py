@@ -58,6 +58,25 @@ def test_subsampling_keeps_rotated_copies_exact():
     assert err_deg(rand.rotation, R) > 1e-3
 
 
+def test_fit_of_a_dense_pair_is_measured_on_its_dense_samples():
+    """Inputs denser than the scored 1024 points: fitness and inlier RMSE on their DESCRIPTOR_POINTS
+    farthest-point samples (an even spacing), not on the scored sample."""
+    from equivreg.cloud import point_spacing
+    from equivreg.registration import defaults
+    from equivreg.registration.encode import described_on
+    from equivreg.registration.inputs import Cloud
+    from equivreg.registration.options import Sampling
+
+    P = asymmetric_cloud(6000, seed=3)
+    Q, R, _ = rotated_copy(P, 90, seed=4)
+    res = register(P, Q, model=TINY, points=256)
+    dense = described_on(Cloud(Q, None), Sampling.FPS, 0).points
+    assert len(dense) == defaults.DESCRIPTOR_POINTS
+    assert res.inlier_threshold == pytest.approx(defaults.INLIER_THRESHOLD * point_spacing(dense))
+    small = register(P[:500], Q[:500], model=TINY, points=256)  # all of a smaller cloud
+    assert small.inlier_threshold == pytest.approx(defaults.INLIER_THRESHOLD * point_spacing(Q[:500]))
+
+
 def test_result_object():
     P = asymmetric_cloud(400)
     Q, R, t = rotated_copy(P, 120, seed=3)

@@ -288,13 +288,39 @@ def test_align_is_checked():
         register(P, P, model="init:tiny", align="pca")
 
 
+def test_refine_icp_of_dense_clouds_is_coarse_to_fine(monkeypatch):
+    """Inputs over ``DESCRIPTOR_POINTS``: the best poses are refined on the dense samples, the kept one
+    then on every point, both within the threshold of every point's spacing; that last pose is returned."""
+    from equivreg.cloud import point_spacing
+
+    runs = []
+
+    def recording_icp(source, target, transform, threshold=None):
+        out = real(source, target, transform, threshold)
+        runs.append((len(source), len(target), len(np.asarray(transform).reshape(-1, 4, 4)), threshold, out.copy()))
+        return out
+
+    real = pipeline.refine_icp
+    monkeypatch.setattr(pipeline, "refine_icp", recording_icp)
+    rng = np.random.default_rng(3)
+    P = asymmetric_cloud(6000, seed=3)
+    R = _rotation(4)
+    sigma = 0.01 * np.sqrt((P**2).sum(axis=1).mean())
+    src, tgt = P + sigma * rng.normal(size=P.shape), (P + sigma * rng.normal(size=P.shape)) @ R.T + 0.3
+    res = register(src, tgt, model="init:tiny", refine="icp")
+    (n1, m1, k1, thr1, _), (n2, m2, k2, thr2, last) = runs
+    assert (n1, m1) == (defaults.DESCRIPTOR_POINTS, defaults.DESCRIPTOR_POINTS) and k1 >= 1
+    assert (n2, m2, k2) == (6000, 6000, 1) and thr1 == thr2 == pytest.approx(defaults.ICP_THRESHOLD * point_spacing(tgt))
+    assert np.allclose(res.transformation, last) and _err(res.rotation, R) < 0.5
+
+
 def test_refine_icp_refines_the_best_distinct_polished_poses_and_keeps_the_best(monkeypatch):
     """``refine="icp"``: one ICP call on the whole clouds for the ``ICP_POSES`` best distinct polished
     poses (the default's answer first); the best fit of the refined poses is returned."""
     runs = []
 
-    def recording_icp(source, target, transform):
-        out = real(source, target, transform)
+    def recording_icp(source, target, transform, threshold=None):
+        out = real(source, target, transform, threshold)
         runs.append((np.asarray(transform).copy(), out.copy()))
         return out
 

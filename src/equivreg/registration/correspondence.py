@@ -96,11 +96,13 @@ class Matches:
         ``RANSAC_DRAWS`` draws: a rigid pose keeps every length, so the others cannot be right. (A
         repeated match makes a degenerate triple, which nothing supports.)"""
         rng, kept, found = np.random.default_rng(seed), [], 0
+        source, target = self.source.numpy(), self.target.numpy()
         for start in range(0, defaults.RANSAC_DRAWS, _DRAW_BLOCK):
-            picks = torch.from_numpy(rng.integers(0, len(self.source), size=(min(_DRAW_BLOCK, defaults.RANSAC_DRAWS - start), 3)))
-            sides = [(x[picks] - x[picks].roll(1, dims=1)).square().sum(dim=2) for x in (self.source, self.target)]  # [D, 3]²
-            ok = (torch.minimum(*sides) >= defaults.EDGE_SIMILARITY**2 * torch.maximum(*sides)).all(dim=1)
-            kept.append(picks[ok][: trials - found])
+            picks = rng.integers(0, len(source), size=(min(_DRAW_BLOCK, defaults.RANSAC_DRAWS - start), 3))
+            for i, j in ((0, 1), (1, 2), (2, 0)):  # side by side, on the draws that passed the sides before
+                sides = [np.einsum("ij,ij->i", d, d) for d in (x[picks[:, i]] - x[picks[:, j]] for x in (source, target))]
+                picks = picks[np.minimum(*sides) >= defaults.EDGE_SIMILARITY**2 * np.maximum(*sides)]
+            kept.append(torch.from_numpy(picks[: trials - found]))
             found += len(kept[-1])
             if found == trials:
                 break

@@ -3,29 +3,30 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from ..cloud import principal_frames
+from ..cloud import point_spacing, principal_frames
 from ..errors import InputError
 from ..models import EquivRegModel, load_model
 from . import defaults
 from .correspondence import Proposal, descriptor_poses, descriptor_proposal
 from .encode import Sampled, described_on, encode, sample
-from .evaluation import evaluate
+from .evaluation import Evaluation, evaluate
 from .hypotheses import Hypotheses, pair_hypotheses
 from .inputs import Cloud, CloudLike, read_inputs
 from .options import Align, Precision, RegistrationOptions, Refine
-from .refine import poses, refine_icp
+from .refine import Refiner, poses, refine_icp
 from .result import Diagnostics, RegistrationResult, RunnerUp
-from .scoring import Verified
+from .scoring import Verified, strided
 from .verification import Proposer, verify
 
 __all__ = ["register", "register_many"]
@@ -61,63 +62,94 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     with torch.no_grad():
         alignment = model.align(q_src, q_tgt)
     frames = {} if options.align is Align.FEATURES else {i: principal_frames(c.points) for i, c in enumerate(inputs)}
+    dense = functools.cache(lambda i: described_on(inputs[i], options.sampling, options.seed))  # per input, once
 
-    def choose(i: int) -> tuple[Hypotheses, Verified]:
-        """Pair ``i``'s global hypotheses and their verification."""
+    def fit_on(i: int) -> Cloud:  # the denser of the scored and the descriptor sample (FPS: even spacing)
+        return max(sampled.verified_on[i], dense(i), key=lambda c: len(c.points))
+
+    def choose(i: int) -> _Chosen:
+        """Pair ``i``'s global hypotheses, their verification, the estimate and its fit."""
         a, b = (sampled.slot_input[s] for s in sampled.pair_slots[i])
         found = pair_hypotheses(options.align, alignment.rotation[i].numpy(), q_src[i].numpy(), q_tgt[i].numpy(),
                            frames.get(a), frames.get(b), polished=options.refine is not Refine.NONE)
         src, tgt = sampled.verified_on[a], sampled.verified_on[b]
-        icp = (lambda poses: refine_icp(inputs[a].points, inputs[b].points, poses)) if options.refine is Refine.ICP else None
+        icp, finish = _icp(inputs[a], inputs[b], fit_on(a), fit_on(b)) if options.refine is Refine.ICP else (None, None)
         steps = 0 if options.refine is Refine.NONE else defaults.POLISH_STEPS
-        propose = _proposer(inputs[a], inputs[b], options) if found.descriptors else None
+        propose = _proposer(inputs[a], inputs[b], dense(a), dense(b), options) if found.descriptors else None
         verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp, propose=propose,
                           normals=(src.normals, tgt.normals))
-        return found, verified
+        if options.refine is Refine.NONE:  # the hypothesis itself, centroids of every point aligned
+            R = found.rotations[verified.hypothesis]
+            t, global_pose = inputs[b].points.mean(axis=0) - R @ inputs[a].points.mean(axis=0), None
+        else:  # the global estimate is the kept hypothesis before its refinement
+            T = poses(verified.rotations[verified.best : verified.best + 1], verified.translations[verified.best : verified.best + 1])[0]
+            T, global_pose = T if finish is None else finish(T), verified.start.copy()
+            R, t = T[:3, :3], T[:3, 3]
+        return _Chosen(found, verified, R, t, global_pose, evaluate(fit_on(a).points, fit_on(b).points, poses(R[None], t[None])[0]))
 
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
     bar = tqdm(total=len(pair_inputs), desc="verifying", unit="pair", disable=None if progress else True)
     with ThreadPoolExecutor(max_workers=max(1, min(torch.get_num_threads(), len(pair_inputs)))) as pool, bar:
         chosen = [bar.update() or item for item in pool.map(choose, range(len(pair_inputs)))]
-    results = [_result(i, *chosen[i], sampled, inputs, alignment, q_src, q_tgt, labels, model.name, options)
+    results = [_result(i, chosen[i], sampled, alignment, q_src, q_tgt, labels, model.name, options)
                for i in range(len(pair_inputs))]
     seconds = (time.perf_counter() - start) / len(pair_inputs)  # everything, refinement included
     return [dataclasses.replace(r, seconds=seconds) for r in results]
 
 
-def _proposer(source: Cloud, target: Cloud, options: RegistrationOptions) -> Proposer:
-    """Descriptor poses of a pair: on the scored clouds, or where an input has more points, on denser
-    samples of both (:func:`~equivreg.registration.encode.described_on`: FPFH of 1024 points of a room
+def _icp(source: Cloud, target: Cloud, coarse_source: Cloud, coarse_target: Cloud) -> tuple[Refiner, Callable[[np.ndarray], np.ndarray]]:
+    """``refine="icp"`` coarse to fine: verification's best poses refined on the ``coarse_`` samples (the
+    dense ones the fit is measured on), then the kept pose ``[4, 4]`` on every point (where the samples are not
+    all of them), both within ``ICP_THRESHOLD`` spacings of every target point: at the sparser samples'
+    own spacing the poses slid (3DMatch whole fragments, docs/tuning.md)."""
+    near = defaults.ICP_THRESHOLD * point_spacing(strided(target.points, len(target.points), defaults.ICP_POINTS))
+    whole = len(coarse_source.points) == len(source.points) and len(coarse_target.points) == len(target.points)
+
+    def finish(T: np.ndarray) -> np.ndarray:
+        return T if whole else refine_icp(source.points, target.points, T, threshold=near)
+
+    return (lambda T: refine_icp(coarse_source.points, coarse_target.points, T, threshold=near)), finish
+
+
+def _proposer(source: Cloud, target: Cloud, dense_source: Cloud, dense_target: Cloud, options: RegistrationOptions) -> Proposer:
+    """Descriptor poses of a pair: on the scored clouds, or where an input has more points, on its
+    ``dense_`` samples (:func:`~equivreg.registration.encode.described_on`: FPFH of 1024 points of a room
     describes metre-wide patches) — and only then with their matches' support, which at the scored
     density chose worse than the fit alone (``SUPPORT_TIE`` in docs/tuning.md)."""
     def propose(src: np.ndarray, tgt: np.ndarray, normals: tuple[np.ndarray, np.ndarray]) -> Proposal:
         if len(source.points) <= len(src) and len(target.points) <= len(tgt):
             return Proposal(descriptor_poses(src, tgt, normals=normals, seed=options.seed))
-        dense = [described_on(c, options.sampling, options.seed) for c in (source, target)]
-        return descriptor_proposal(dense[0].points, dense[1].points, normals=(dense[0].normals, dense[1].normals), seed=options.seed)
+        return descriptor_proposal(dense_source.points, dense_target.points, normals=(dense_source.normals, dense_target.normals),
+                                   seed=options.seed)
 
     return propose
 
 
-def _result(i: int, found: Hypotheses, verified: Verified, sampled: Sampled, inputs, alignment, q_src: torch.Tensor,  # noqa: ANN001
-            q_tgt: torch.Tensor, labels: list[tuple[str, str]], model_name: str, options: RegistrationOptions) -> RegistrationResult:
+class _Chosen(NamedTuple):
+    """What verification chose for a pair: the estimate ``target ≈ R·source + t``, the global pose it
+    was refined from (``None`` unrefined) and its :func:`~equivreg.registration.evaluate` fit."""
+
+    found: Hypotheses
+    verified: Verified
+    R: np.ndarray
+    t: np.ndarray
+    global_pose: np.ndarray | None
+    fit: Evaluation
+
+
+def _result(i: int, chosen: _Chosen, sampled: Sampled, alignment, q_src: torch.Tensor, q_tgt: torch.Tensor,  # noqa: ANN001
+            labels: list[tuple[str, str]], model_name: str, options: RegistrationOptions) -> RegistrationResult:
     """Pair ``i``'s :class:`RegistrationResult` from its verification."""
     slot_a, slot_b = sampled.pair_slots[i]
-    a, b = sampled.slot_input[slot_a], sampled.slot_input[slot_b]
+    found, verified, R, t, fit = chosen.found, chosen.verified, chosen.R, chosen.t, chosen.fit
     names = found.names + ["descriptors"] * verified.proposed
-    if options.refine is Refine.NONE:  # the hypothesis itself, centroids of every point aligned
-        kept = found.rotations[verified.hypothesis]
-        R, t, before = kept, inputs[b].points.mean(axis=0) - kept @ inputs[a].points.mean(axis=0), (None, None)
-    else:  # the global estimate is the kept hypothesis before its refinement
-        R, t = verified.rotations[verified.best].copy(), verified.translations[verified.best].copy()
-        before = (verified.start[:3, :3].copy(), verified.start[:3, 3].copy())
     runner = verified.runner_up
+    before = (None, None) if chosen.global_pose is None else (chosen.global_pose[:3, :3], chosen.global_pose[:3, 3])
     diagnostics = Diagnostics(model=model_name, points=(len(sampled.clouds[slot_a][0]), len(sampled.clouds[slot_b][0])),
                               votes=(len(sampled.clouds[slot_a]), len(sampled.clouds[slot_b])), align=options.align,
                               refine=options.refine, hypothesis=names[verified.hypothesis], fit=verified.scores[verified.best],
                               searched=verified.widened or options.align is Align.SEARCH, runner_up=None if runner is None else RunnerUp(*runner),
                               global_rotation=before[0], global_translation=before[1])
-    fit = evaluate(sampled.verified_on[a].points, sampled.verified_on[b].points, poses(R[None], t[None])[0])
     s = alignment.singular_values[i].numpy()
     resid = float((q_tgt[i] - q_src[i] @ torch.from_numpy(R).T).norm() / q_tgt[i].norm().clamp_min(1e-300))
     return RegistrationResult(rotation=R, translation=t, fitness=fit.fitness, inlier_rmse=fit.inlier_rmse,

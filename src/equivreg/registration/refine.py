@@ -127,6 +127,7 @@ def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
     return np.stack(out).reshape(starts.shape)
 
 
-def refine_icp(source: np.ndarray, target: np.ndarray, transform: np.ndarray) -> np.ndarray:
-    """Point-to-plane ICP started from a global estimate ``transform`` (4x4, or a stack ``[K, 4, 4]``)."""
-    return icp(source, target, transform, method="point-to-plane")
+def refine_icp(source: np.ndarray, target: np.ndarray, transform: np.ndarray, threshold: float | None = None) -> np.ndarray:
+    """Point-to-plane ICP started from a global estimate ``transform`` (4x4, or a stack ``[K, 4, 4]``);
+    ``threshold``: as :func:`icp`'s."""
+    return icp(source, target, transform, method="point-to-plane", threshold=threshold)

@@ -63,8 +63,9 @@ class RegistrationResult:
             rotation (``refine="none"``; exact for fully overlapping clouds).
         fitness: Open3D's: the fraction of source points with a target point within ``inlier_threshold``
             after the transform (1 for full overlap; low means little overlap, or a wrong result),
-            measured on the points the poses were compared on (each cloud at up to ``points``
-            points): :func:`~equivreg.registration.evaluate` on the full clouds gives it for every point.
+            measured on ``DESCRIPTOR_POINTS`` evenly spread (farthest-point) points of each cloud (all of a
+            smaller one), or on the ``points`` the poses were compared on where those are more (even
+            spacing keeps the threshold meaningful); :func:`~equivreg.registration.evaluate` on the full clouds gives it for every point.
         inlier_rmse: RMS distance of those inliers (input units).
         inlier_threshold: the distance used (``INLIER_THRESHOLD`` point spacings of those target points).
         singular_values: ``[3]`` singular values of the feature cross-covariance, descending.
