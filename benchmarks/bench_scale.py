@@ -1,7 +1,7 @@
 """Time and peak memory of one registration against cloud size, equivreg beside FPFH-RANSAC.
 
     .venv/bin/python benchmarks/bench_scale.py [--sizes 10000,100000,1000000] [--methods equivreg,fpfh-ransac]
-                                               [--repeats 3] [--baseline-max 100000] [--json OUT]
+                                               [--repeats 3] [--baseline-max 1000000] [--json OUT]
 
 Each pair: two independent samples of ``--sizes`` points of one embedded procedural shape (the
 ``box-stack`` family: no data needed), the target turned by a random rotation of up to 180° and
@@ -9,8 +9,8 @@ shifted. Every (method, size) runs ``--repeats`` times, each in a fresh process,
 resident memory (``ru_maxrss``, Linux: KiB) is its own; the table gives the median seconds of the registration
 alone (sampling the shape excluded), the largest peak, the process' memory before registering
 (Python, torch, the clouds) and the median rotation error. Methods other than equivreg run only up to
-``--baseline-max`` points (FPFH-RANSAC on 100k points took ~50 s; at 1M it would take many minutes):
-larger sizes print ``skipped``.
+``--baseline-max`` points (larger sizes print ``skipped``): FPFH-RANSAC on every point took ~50 s at
+100k; it now matches on ≤ 4096 farthest-point samples, as ``register`` does (1.2 s at 1M).
 """
 
 from __future__ import annotations
@@ -47,6 +47,8 @@ def _one(method: str, n: int) -> dict[str, float]:
     from equivreg.geometry import rotation_error_deg
     import torch
 
+    import open3d  # noqa: F401 — imported once per process (~1.2 s here), as loading the weights: not the registration's time
+
     src, tgt, R, _ = _pair(n)
     warnings.simplefilter("ignore")
     if method not in METHODS:
@@ -82,7 +84,7 @@ def main() -> None:
     parser.add_argument("--sizes", default="10000,100000,1000000")
     parser.add_argument("--methods", default="equivreg,fpfh-ransac")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--baseline-max", type=int, default=100_000)
+    parser.add_argument("--baseline-max", type=int, default=1_000_000)
     parser.add_argument("--json")
     parser.add_argument("--one", nargs=2, metavar=("METHOD", "SIZE"), help=argparse.SUPPRESS)
     args = parser.parse_args()
