@@ -45,6 +45,16 @@ def test_layer_equivariance(name, dtype):
     assert_equivariant(LAYERS[name](), vn_input(), dtype=dtype)
 
 
+@pytest.mark.parametrize("width", [4, 6], ids=["shortcut", "identity"])
+def test_resnet_block_on_a_pooled_half_equals_the_block_on_the_concatenation(width):
+    """``block(x, pooled=p)`` is ``block(cat([x, p expanded]))``: the pooled part's maps run once per cloud."""
+    torch.manual_seed(2)
+    block = VNResnetBlock(6, width).to(F64)
+    x, pooled = vn_input(c=3), vn_input(c=3, n=1, seed=1)
+    whole = torch.cat([x, pooled.expand(-1, -1, -1, x.shape[-1])], dim=1)
+    assert torch.allclose(block(x, pooled=pooled), block(whole), atol=1e-12)
+
+
 @pytest.mark.parametrize("pool", [VNMeanPool(), VNMaxPool(6)], ids=["mean", "max"])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_pooling_equivariance_and_permutation_invariance(pool, dtype):

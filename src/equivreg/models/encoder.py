@@ -102,11 +102,8 @@ class VNResnetPointnet(nn.Module):
             raise ValueError(f"expected points [B, N, 3], got {tuple(points.shape)}")
         if points.shape[1] <= self.config.k:
             raise ValueError(f"need more than k={self.config.k} points per cloud, got {points.shape[1]}")
-        net = self.edge(points)  # [B, 2H, 3, N]
-        for i, block in enumerate(self.blocks):
-            if i > 0:
-                pooled = self.pools[i - 1](net, keepdim=True).expand_as(net)  # [B, H, 3, N]
-                net = torch.cat([net, pooled], dim=1)  # [B, 2H, 3, N]
-            net = block(net)  # [B, H, 3, N]
+        net = self.blocks[0](self.edge(points))  # [B, 2H, 3, N] -> [B, H, 3, N]
+        for pool, block in zip(self.pools, self.blocks[1:]):
+            net = block(net, pooled=pool(net, keepdim=True))  # the block's input: [net, its pool], [B, 2H, 3, N]
         net = self.pools[-1](net)  # [B, H, 3]
         return self.fc_c(self.actvn(net))  # [B, C, 3]

@@ -182,6 +182,23 @@ class VNResnetBlock(nn.Module):
         self.fc_1 = VNLinear(size_h, size_out)
         self.shortcut = VNLinear(size_in, size_out) if size_in != size_out else None
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        dx = self.fc_1(self.actvn_1(self.fc_0(self.actvn_0(x))))
-        return dx + (x if self.shortcut is None else self.shortcut(x))
+    def forward(self, x: torch.Tensor, pooled: torch.Tensor | None = None) -> torch.Tensor:
+        """``x`` ``[B, C_in, 3, N]``; or, with ``pooled`` ``[B, P, 3, 1]`` (one set of vectors per cloud),
+        the block's input is ``cat([x, pooled])`` along channels (``C_in = x's + P``): the maps that are
+        linear in it (the first direction, the shortcut) then act on the pooled part once per cloud,
+        not once per point — the same result, ~30 % fewer multiply-adds."""
+        if pooled is None:
+            whole, direction = x, _channel_matmul(self.actvn_0.direction, x)
+        else:
+            whole = torch.cat([x, pooled.expand(-1, -1, -1, x.shape[-1])], dim=1)
+            direction = _split_matmul(self.actvn_0.direction, x, pooled)
+        dx = self.fc_1(self.actvn_1(self.fc_0(_vn_leaky_relu(whole, direction, self.actvn_0.negative_slope))))
+        if self.shortcut is None:
+            return dx + whole
+        return dx + (self.shortcut(x) if pooled is None else _split_matmul(self.shortcut.weight, x, pooled))
+
+
+def _split_matmul(weight: torch.Tensor, x: torch.Tensor, pooled: torch.Tensor) -> torch.Tensor:
+    """``weight · cat([x, pooled.expand(...)])`` with ``x`` ``[B, C, 3, N]``, ``pooled`` ``[B, P, 3, 1]``."""
+    c = x.shape[1]
+    return _channel_matmul(weight[:, :c], x) + _channel_matmul(weight[:, c:], pooled)
