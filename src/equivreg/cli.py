@@ -113,7 +113,7 @@ def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparser
         "confidence), residual, singular_values, seconds, points, hypothesis (features, axes, search or descriptors: "
         "which hypothesis --align kept), fit (its trimmed mean point-to-plane distance, input units; nearest-neighbour "
         f"distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least {defaults.DISTINCT_DEG:g} deg "
-        "away, or null: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (the runner-up fits "
+        "away, or null when no other pose came close enough to be refined to the end: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (the runner-up fits "
         "nearly as well: a warning goes to stderr), reliable (not ambiguous, enough fitness, a tight inlier RMSE: "
         "equivreg.registration.defaults; else a warning), searched (whether more than the first hypotheses were compared: a poor fit's descriptor poses, or --align search).\n"
         "--pairs CSV: header 'source,target'; relative paths are taken from the CSV's folder; "

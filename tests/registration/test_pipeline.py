@@ -286,13 +286,13 @@ def test_verification_sees_the_denser_cloud_at_its_own_count(monkeypatch):
 def test_reliable_needs_an_unambiguous_tight_fit_with_overlap():
     import dataclasses
 
-    from equivreg.registration import defaults
+    from equivreg.registration import RunnerUp, defaults
 
     P = asymmetric_cloud(400)
     res = register(P, rotated_copy(P, 120, seed=3)[0], model=TINY)
     assert res.reliable and res.to_dict()["reliable"] is True
     little = dataclasses.replace(res, fitness=0.9 * defaults.RELIABLE_FITNESS)
     loose = dataclasses.replace(res, inlier_rmse=1.1 * defaults.RELIABLE_RMSE * res.inlier_threshold)
-    runner = dataclasses.replace(res.diagnostics.runner_up, fit_ratio=defaults.AMBIGUOUS_RATIO)
+    runner = RunnerUp(fit_ratio=defaults.AMBIGUOUS_RATIO, angle_deg=90.0)  # (here none: every other pose was pruned)
     ambiguous = dataclasses.replace(res, diagnostics=dataclasses.replace(res.diagnostics, runner_up=runner))
     assert not little.reliable and not loose.reliable and ambiguous.ambiguous and not ambiguous.reliable

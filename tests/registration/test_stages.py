@@ -154,8 +154,8 @@ def test_widening_polishes_each_hypothesis_once_and_refines_the_best(monkeypatch
     frames = frame_rotations(*principal_frames(src), *principal_frames(tgt))
     spread = search_rotations(principal_frames(src)[1], principal_frames(tgt)[1])
     f, m = len(frames), len(spread)
-    polished, refined, proposed, real = [], [], [], verification.polish
-    monkeypatch.setattr(verification, "polish", lambda s, t, rots, **kw: polished.append(len(rots)) or real(s, t, rots, **kw))
+    polished, refined, proposed, real = [], [], [], verification._polish
+    monkeypatch.setattr(verification, "_polish", lambda s, t, rots, **kw: polished.append(len(rots)) or real(s, t, rots, **kw))
     truth = np.eye(4)
     truth[:3, :3], truth[:3, 3] = R, 0.3
 
@@ -238,9 +238,9 @@ def test_fast_refinement_polishes_every_hypothesis_before_the_choice():
     assert np.allclose(polished.diagnostics.global_rotation, closed.rotation)  # the hypothesis before polishing
     fast = register(src, tgt, model="init:tiny")
     assert _err(fast.rotation, R) < 0.2 and np.abs(fast.translation - [0.5, -0.2, 0.1]).max() < 0.02
-    runner = fast.diagnostics.runner_up  # an asymmetric shape: the other poses fit far worse
-    assert runner.angle_deg > 90.0 and runner.fit_ratio < 0.5
-    assert fast.to_dict()["runner_up"] == {"fit_ratio": runner.fit_ratio, "angle_deg": runner.angle_deg}
+    runner = fast.diagnostics.runner_up  # an asymmetric shape: the other poses fit far worse (or were pruned)
+    assert runner is None or (runner.angle_deg > 90.0 and runner.fit_ratio < 0.5)
+    assert fast.to_dict()["runner_up"] == (None if runner is None else {"fit_ratio": runner.fit_ratio, "angle_deg": runner.angle_deg})
 
 
 def test_polish_is_equivariant():
@@ -379,6 +379,8 @@ def test_point_distances_break_a_tie_of_surfaces(monkeypatch):
         return int(np.argmin(scores)), scores
 
     monkeypatch.setattr(scoring, "select", fake_select)
+    real = verification._polish  # every pose polished to the end (none pruned), so all three are scored
+    monkeypatch.setattr(verification, "_polish", lambda *a, **kw: (lambda R, t, done: (R, t, np.ones_like(done)))(*real(*a, **kw)))
     P = asymmetric_cloud(300, seed=41)
     v = verify(P, P, [np.eye(3), _rotation(42), _rotation(43)])
     assert calls == [True, False] and v.best == 1  # the first two tie on surfaces; the second fits the samples

@@ -51,6 +51,16 @@ def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, tar
     >>> bool(angle[0] < 1e-6 and np.allclose(t[0], 1.0)), bool(angle[1] > 170.0)  # local: the second stays flipped
     (True, True)
     """
+    rotations, translations, _ = _polish(source, target, rotations, target_normals=target_normals, translations=translations,
+                                         steps=steps, trim=trim, spacing=spacing)
+    return rotations, translations
+
+
+def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, target_normals: np.ndarray,
+            translations: np.ndarray | None, steps: int, trim: float = defaults.TRIM,
+            spacing: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`polish`, and ``[K]`` whether each pose was refined to the end (``False``: pruned after
+    ``PRUNE_AFTER`` steps, far worse than the best: it cannot win, and need not be scored)."""
     rotations = np.array(rotations, dtype=np.float64)  # [K, 3, 3], a copy: refined in place
     centre = target.mean(axis=0)
     tgt = target - centre  # [M, 3], centred: the linearisation's origin
@@ -84,7 +94,9 @@ def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, tar
         turn = Rotation.from_rotvec(step[:, :3]).as_matrix()  # [k, 3, 3]
         rotations[active] = turn @ rot
         shift[active] = np.einsum("kij,kj->ki", turn, shift[active]) + step[:, 3:]
-    return rotations, shift + centre
+    refined = np.zeros(len(rotations), dtype=bool)
+    refined[active] = True
+    return rotations, shift + centre, refined
 
 
 def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, *, method: str = "point-to-plane",

@@ -40,6 +40,8 @@ class Diagnostics:
     hypothesis: str  # which family the kept pose came from: "features", "axes", "search" or "descriptors"
     fit: float  # its score on the compared points (point-to-plane when refined, point distances otherwise)
     searched: bool  # whether more hypotheses than the first ones were compared (a poor fit widened, or align="search")
+    #: ``None`` when no other distinct pose was refined to the end (the polish stops refining poses
+    #: far worse than the best, ``PRUNE_RATIO``: those cannot fit nearly as well)
     runner_up: RunnerUp | None
     global_rotation: np.ndarray | None = None  # [3, 3] the kept hypothesis before refinement
     global_translation: np.ndarray | None = None  # [3]

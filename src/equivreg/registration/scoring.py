@@ -134,16 +134,21 @@ class Verified:
 
 def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray, *,
          normals: tuple[np.ndarray, np.ndarray] | None = None, max_points: int = defaults.SCORE_POINTS,
-         support: np.ndarray | None = None) -> Verified:
+         support: np.ndarray | None = None, eligible: np.ndarray | None = None) -> Verified:
     """Score the poses ``[K, 3, 3]``, ``[K, 3]`` (:func:`select`; point-to-plane with ``normals``,
     point distances breaking ties within ``TIE_RATIO``), keep the best, find its runner-up.
     ``support`` ``[K]``: how many descriptor matches each pose explains; then only the poses within
     ``SUPPORT_TIE`` of the most supported compete, for the kept pose and for the runner-up (on partial
     scans a pose that slides along a wall can fit the overlap better than the truth, which explains
-    a third as many matches)."""
+    a third as many matches). ``eligible`` ``[K]`` (booleans, at least one true): only those poses are
+    scored and compete (the others' scores are ``inf``; e.g. the ones the polish pruned)."""
     rotations, translations = np.asarray(rotations, dtype=np.float64), np.asarray(translations, dtype=np.float64)
-    _, scores = select(source, target, list(rotations), list(translations), max_points=max_points, normals=normals)
-    candidates = range(len(scores)) if support is None else np.flatnonzero(support >= (1.0 - defaults.SUPPORT_TIE) * np.max(support))
+    scored = np.arange(len(rotations)) if eligible is None else np.flatnonzero(eligible)
+    _, some = select(source, target, list(rotations[scored]), list(translations[scored]), max_points=max_points, normals=normals)
+    scores = [float("inf")] * len(rotations)
+    for k, score in zip(scored, some):
+        scores[k] = score
+    candidates = scored if support is None else scored[support[scored] >= (1.0 - defaults.SUPPORT_TIE) * np.max(support[scored])]
     best = min(candidates, key=scores.__getitem__)
     floor = defaults.FIT_FLOOR * float(np.sqrt(((target - target.mean(axis=0)) ** 2).sum(axis=1).mean()))
     tied = [int(k) for k in candidates if scores[k] * defaults.TIE_RATIO <= scores[best] + floor]

@@ -10,7 +10,7 @@ import numpy as np
 from ..cloud import estimate_normals, point_spacing
 from . import defaults
 from .correspondence import Proposal
-from .refine import Refiner, polish, poses
+from .refine import Refiner, _polish, poses
 from .scoring import Verified, distinct_poses, rank, scored_points, strided
 
 __all__ = ["verify", "Proposer"]
@@ -72,14 +72,19 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     def aligned(rots: np.ndarray) -> np.ndarray:  # [k, 4, 4]: each rotation with the scored centroids aligned
         return poses(rots, tgt.mean(axis=0) - np.einsum("kij,j->ki", rots, src.mean(axis=0)))
 
-    def ranking(R: np.ndarray, t: np.ndarray) -> Verified:  # once widened, with the proposal's support
-        return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points,
-                    support=None if support is None else support(poses(R, t)))
+    def ranking(R: np.ndarray, t: np.ndarray, refined: np.ndarray | None) -> Verified:
+        """Once widened, with the proposal's support (among every pose: the best supported may have
+        been pruned). Else, without ``refine``, among the poses polished to the end (``refined``; the
+        pruned ones cannot win: 4 of 15 poses are left on noisy ModelNet40 pairs); with it, every
+        pose is scored, as ``refine`` takes the best distinct ones in the order of their scores."""
+        if support is not None:
+            return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, support=support(poses(R, t)))
+        return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, eligible=refined if refine is None else None)
 
     starts, support = aligned(rotations), None
-    R, t = polish(src, tgt, starts[:, :3, :3], translations=starts[:, :3, 3], target_normals=scored_normals[1], steps=steps,
-                  spacing=spacing)
-    ranked = ranking(R, t)
+    R, t, refined = _polish(src, tgt, starts[:, :3, :3], translations=starts[:, :3, 3], target_normals=scored_normals[1],
+                            steps=steps, spacing=spacing)
+    ranked = ranking(R, t, refined)
     widened = (widen is not None or propose is not None) and ranked.scores[ranked.best] > defaults.SEARCH_FIT * spacing
     proposed = 0
     if widened:  # a poor fit: the extra hypotheses too, ranked with the poses already polished
@@ -88,16 +93,16 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         proposed, support = len(found.poses), found.support
         extra = np.concatenate([aligned(turns), np.asarray(found.poses, dtype=np.float64).reshape(-1, 4, 4)])
         if len(extra):
-            R2, t2 = polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1],
-                            steps=steps, spacing=spacing)
-            starts, R, t = np.r_[starts, extra], np.r_[R, R2], np.r_[t, t2]
-            ranked = ranking(R, t)
+            R2, t2, refined2 = _polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1],
+                                       steps=steps, spacing=spacing)
+            starts, R, t, refined = np.r_[starts, extra], np.r_[R, R2], np.r_[t, t2], np.r_[refined, refined2]
+            ranked = ranking(R, t, refined)
     origin = np.arange(len(R))
     if refine is not None:
         top = _best_distinct(ranked, src.mean(axis=0), defaults.ICP_POSES, defaults.ICP_THRESHOLD * spacing)
-        refined = refine(poses(R[top], t[top]))  # on the whole clouds: judged among themselves, not against
-        R, t, origin = refined[:, :3, :3], refined[:, :3, 3], top  # poses that fit only the scored subsample better
-        ranked = ranking(R, t)
+        after = refine(poses(R[top], t[top]))  # on the whole clouds: judged among themselves, not against
+        R, t, origin = after[:, :3, :3], after[:, :3, 3], top  # poses that fit only the scored subsample better
+        ranked = ranking(R, t, None)
     kept = int(origin[ranked.best])
     return dataclasses.replace(ranked, hypothesis=kept, widened=widened, proposed=proposed, start=starts[kept])
 
