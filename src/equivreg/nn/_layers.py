@@ -60,8 +60,8 @@ class VNLinear(nn.Module):
 
 def _vn_leaky_relu(p: torch.Tensor, d: torch.Tensor, negative_slope: float) -> torch.Tensor:
     """Keep ``p`` where ``⟨p, d⟩ ≥ 0``; elsewhere remove (a fraction ``1 − slope`` of) its component along ``d``."""
-    dot = (p * d).sum(dim=2, keepdim=True)  # [B, C, 1, ...]
-    d_norm_sq = (d * d).sum(dim=2, keepdim=True)
+    dot = torch.linalg.vecdot(p, d, dim=2).unsqueeze(2)  # [B, C, 1, ...], without a [B, C, 3, ...] product
+    d_norm_sq = torch.linalg.vecdot(d, d, dim=2).unsqueeze(2)
     coeff = dot.clamp(max=0.0) / (d_norm_sq + EPS)  # 0 where ⟨p, d⟩ ≥ 0
     return torch.addcmul(p, coeff, d, value=-(1.0 - negative_slope))  # one fused pass (2-3x faster on CPU)
 
