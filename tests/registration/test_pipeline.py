@@ -296,3 +296,21 @@ def test_reliable_needs_an_unambiguous_tight_fit_with_overlap():
     runner = RunnerUp(fit_ratio=defaults.AMBIGUOUS_RATIO, angle_deg=90.0)  # (here none: every other pose was pruned)
     ambiguous = dataclasses.replace(res, diagnostics=dataclasses.replace(res.diagnostics, runner_up=runner))
     assert not little.reliable and not loose.reliable and ambiguous.ambiguous and not ambiguous.reliable
+
+
+def test_an_icp_fit_on_dense_samples_is_judged_by_the_surface_limit():
+    """With ICP on every point and the fit measured on denser samples than the scored ones, a tighter
+    RMSE limit applies (RELIABLE_RMSE_SURFACE); on the scored sample, or without ICP, RELIABLE_RMSE."""
+    import dataclasses
+
+    from equivreg.registration import defaults
+
+    P = asymmetric_cloud(6000, seed=5)
+    Q, _, _ = rotated_copy(P, 60, seed=6)
+    icp = register(P, Q, model=TINY, points=256, refine="icp")
+    fast = register(P, Q, model=TINY, points=256)
+    assert icp.diagnostics.fit_points == (defaults.DESCRIPTOR_POINTS,) * 2 and icp.diagnostics.surface_fit
+    assert not fast.diagnostics.surface_fit and icp.to_dict()["fit_points"] == [defaults.DESCRIPTOR_POINTS] * 2
+    between = 0.5 * (defaults.RELIABLE_RMSE_SURFACE + defaults.RELIABLE_RMSE)
+    loose = [dataclasses.replace(r, inlier_rmse=between * r.inlier_threshold) for r in (icp, fast)]
+    assert icp.reliable and not loose[0].reliable and loose[1].reliable

@@ -85,7 +85,8 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
             T = poses(verified.rotations[verified.best : verified.best + 1], verified.translations[verified.best : verified.best + 1])[0]
             T, global_pose = T if finish is None else finish(T), verified.start.copy()
             R, t = T[:3, :3], T[:3, 3]
-        return _Chosen(found, verified, R, t, global_pose, evaluate(fit_on(a).points, fit_on(b).points, poses(R[None], t[None])[0]))
+        fit = evaluate(fit_on(a).points, fit_on(b).points, poses(R[None], t[None])[0])
+        return _Chosen(found, verified, R, t, global_pose, fit, (len(fit_on(a).points), len(fit_on(b).points)))
 
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
     bar = tqdm(total=len(pair_inputs), desc="verifying", unit="pair", disable=None if progress else True)
@@ -135,6 +136,7 @@ class _Chosen(NamedTuple):
     t: np.ndarray
     global_pose: np.ndarray | None
     fit: Evaluation
+    fit_points: tuple[int, int]  # points of each cloud the fit was measured on
 
 
 def _result(i: int, chosen: _Chosen, sampled: Sampled, alignment, q_src: torch.Tensor, q_tgt: torch.Tensor,  # noqa: ANN001
@@ -149,7 +151,7 @@ def _result(i: int, chosen: _Chosen, sampled: Sampled, alignment, q_src: torch.T
                               votes=(len(sampled.clouds[slot_a]), len(sampled.clouds[slot_b])), align=options.align,
                               refine=options.refine, hypothesis=names[verified.hypothesis], fit=verified.scores[verified.best],
                               searched=verified.widened or options.align is Align.SEARCH, runner_up=None if runner is None else RunnerUp(*runner),
-                              global_rotation=before[0], global_translation=before[1])
+                              global_rotation=before[0], global_translation=before[1], fit_points=chosen.fit_points)
     s = alignment.singular_values[i].numpy()
     resid = float((q_tgt[i] - q_src[i] @ torch.from_numpy(R).T).norm() / q_tgt[i].norm().clamp_min(1e-300))
     return RegistrationResult(rotation=R, translation=t, fitness=fit.fitness, inlier_rmse=fit.inlier_rmse,

@@ -45,11 +45,20 @@ class Diagnostics:
     runner_up: RunnerUp | None
     global_rotation: np.ndarray | None = None  # [3, 3] the kept hypothesis before refinement
     global_translation: np.ndarray | None = None  # [3]
+    #: points of each cloud that ``fitness`` and ``inlier_rmse`` were measured on (``None``: ``points``)
+    fit_points: tuple[int, int] | None = None
+
+    @property
+    def surface_fit(self) -> bool:
+        """Whether the fit speaks of the surfaces, not of the sampling: ICP ran on every point and the
+        fit was measured on denser samples than the ones encoded and scored."""
+        return self.refine is Refine.ICP and self.fit_points is not None and min(self.fit_points) > max(self.points)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
         return {
             "model": self.model, "points": list(self.points), "votes": list(self.votes), "align": self.align.value,
+            "fit_points": list(self.fit_points or self.points),
             "refine": self.refine.value, "hypothesis": self.hypothesis, "fit": self.fit, "searched": self.searched,
             "runner_up": None if self.runner_up is None else {"fit_ratio": self.runner_up.fit_ratio, "angle_deg": self.runner_up.angle_deg},
         }
@@ -121,11 +130,13 @@ class RegistrationResult:
     @property
     def reliable(self) -> bool:
         """Whether the result passes the failure checks: not :attr:`ambiguous`, ``fitness`` at least
-        ``RELIABLE_FITNESS`` and ``inlier_rmse`` at most ``RELIABLE_RMSE`` of ``inlier_threshold``.
+        ``RELIABLE_FITNESS`` and ``inlier_rmse`` at most ``RELIABLE_RMSE`` of ``inlier_threshold``
+        (``RELIABLE_RMSE_SURFACE`` where ICP ran on every point and the fit was measured on denser
+        samples than the scored ones: :attr:`Diagnostics.surface_fit`; a right pose then fits tighter).
         ``False`` means: do not trust it without a look (``--plot``). How often it catches wrong
         results, per benchmark suite: ``docs/results.md`` (flag columns); the choice: ``docs/tuning.md``."""
-        return (not self.ambiguous and self.fitness >= defaults.RELIABLE_FITNESS
-                and self.inlier_rmse <= defaults.RELIABLE_RMSE * self.inlier_threshold)
+        limit = defaults.RELIABLE_RMSE_SURFACE if self.diagnostics.surface_fit else defaults.RELIABLE_RMSE
+        return not self.ambiguous and self.fitness >= defaults.RELIABLE_FITNESS and self.inlier_rmse <= limit * self.inlier_threshold
 
     @property
     def quaternion(self) -> np.ndarray:
@@ -165,4 +176,5 @@ class RegistrationResult:
             "ambiguous": self.ambiguous,
             "reliable": self.reliable,
             "points": diag["points"],
+            "fit_points": diag["fit_points"],
         }
