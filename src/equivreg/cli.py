@@ -302,7 +302,8 @@ def _print_text(res) -> None:  # noqa: ANN001
     print("translation t: [" + "  ".join(f"{v: .9g}" for v in res.translation) + "]")
     q = res.quaternion
     print(f"rotation angle: {res.angle_deg:.4f} deg   quaternion (w, x, y, z): [{q[0]:.9f}, {q[1]:.9f}, {q[2]:.9f}, {q[3]:.9f}]")
-    print(f"fitness: {res.fitness:.3f} (source points within {res.inlier_threshold:.4g} of the target)   "
+    on = "" if d.fit_points is None or d.fit_points == d.points else f", on {d.fit_points[0]} and {d.fit_points[1]} evenly spread points"
+    print(f"fitness: {res.fitness:.3f} (source points within {res.inlier_threshold:.4g} of the target{on})   "
           f"inlier RMSE: {res.inlier_rmse:.4g}   time: {res.seconds:.3f} s")
     kind = "nearest-neighbour" if d.refine.value == "none" else "point-to-plane"
     print(f"hypothesis kept: {d.hypothesis} ({d.align.value}, refine {d.refine.value})   fit (mean {kind} distance): {d.fit:.4g}")
