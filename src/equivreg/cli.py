@@ -134,7 +134,7 @@ def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparser
     reg.add_argument("--refine", choices=("fast", "icp", "none"), default="fast",
                      help="fast (default): a few point-to-plane ICP steps for every hypothesis on up to --points "
                      "points of each cloud before they are compared; icp: then point-to-plane ICP (small_gicp) from the "
-                     f"{defaults.ICP_POSES} best distinct polished poses on up to {defaults.DESCRIPTOR_POINTS} points of each cloud, "
+                     f"{defaults.ICP_POSES} best distinct polished poses on up to {defaults.DESCRIPTOR_POINTS} points of each cloud (or --points), "
                      f"the best refined one kept and refined again on every point (up to {defaults.ICP_POINTS}) "
                      "(better on scene scans, not on resampled shapes); none: the closed-form hypotheses as they are")
     _add_model_options(reg)
@@ -302,7 +302,7 @@ def _print_text(res) -> None:  # noqa: ANN001
     print("translation t: [" + "  ".join(f"{v: .9g}" for v in res.translation) + "]")
     q = res.quaternion
     print(f"rotation angle: {res.angle_deg:.4f} deg   quaternion (w, x, y, z): [{q[0]:.9f}, {q[1]:.9f}, {q[2]:.9f}, {q[3]:.9f}]")
-    on = "" if d.fit_points is None or d.fit_points == d.points else f", on {d.fit_points[0]} and {d.fit_points[1]} evenly spread points"
+    on = "" if d.fit_points is None or d.fit_points == d.points else f", on {d.fit_points[0]} and {d.fit_points[1]} points"
     print(f"fitness: {res.fitness:.3f} (source points within {res.inlier_threshold:.4g} of the target{on})   "
           f"inlier RMSE: {res.inlier_rmse:.4g}   time: {res.seconds:.3f} s")
     kind = "nearest-neighbour" if d.refine.value == "none" else "point-to-plane"

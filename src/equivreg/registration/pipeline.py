@@ -65,15 +65,16 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     dense = functools.cache(lambda i: described_on(inputs[i], options.sampling, options.seed))  # per input, once
 
     def fit_on(i: int) -> Cloud:  # the denser of the scored and the descriptor sample (FPS: even spacing)
-        return max(sampled.verified_on[i], dense(i), key=lambda c: len(c.points))
+        scored = sampled.verified_on[i]
+        return scored if len(scored.points) >= min(len(inputs[i].points), defaults.DESCRIPTOR_POINTS) else dense(i)
 
     def choose(i: int) -> _Chosen:
         """Pair ``i``'s global hypotheses, their verification, the estimate and its fit."""
         a, b = (sampled.slot_input[s] for s in sampled.pair_slots[i])
         found = pair_hypotheses(options.align, alignment.rotation[i].numpy(), q_src[i].numpy(), q_tgt[i].numpy(),
                            frames.get(a), frames.get(b), polished=options.refine is not Refine.NONE)
-        src, tgt = sampled.verified_on[a], sampled.verified_on[b]
-        icp, finish = _icp(inputs[a], inputs[b], fit_on(a), fit_on(b)) if options.refine is Refine.ICP else (None, None)
+        src, tgt, fit_a, fit_b = sampled.verified_on[a], sampled.verified_on[b], fit_on(a), fit_on(b)
+        icp, finish = _icp(inputs[a], inputs[b], fit_a, fit_b) if options.refine is Refine.ICP else (None, None)
         steps = 0 if options.refine is Refine.NONE else defaults.POLISH_STEPS
         propose = _proposer(inputs[a], inputs[b], dense(a), dense(b), options) if found.descriptors else None
         verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp, propose=propose,
@@ -84,9 +85,9 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
         else:  # the global estimate is the kept hypothesis before its refinement
             T = poses(verified.rotations[verified.best : verified.best + 1], verified.translations[verified.best : verified.best + 1])[0]
             T, global_pose = T if finish is None else finish(T), verified.start.copy()
-            R, t = T[:3, :3], T[:3, 3]
-        fit = evaluate(fit_on(a).points, fit_on(b).points, poses(R[None], t[None])[0])
-        return _Chosen(found, verified, R, t, global_pose, fit, (len(fit_on(a).points), len(fit_on(b).points)))
+            R, t = T[:3, :3].copy(), T[:3, 3].copy()
+        fit = evaluate(fit_a.points, fit_b.points, poses(R[None], t[None])[0])
+        return _Chosen(found, verified, R, t, global_pose, fit, (len(fit_a.points), len(fit_b.points)))
 
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
     bar = tqdm(total=len(pair_inputs), desc="verifying", unit="pair", disable=None if progress else True)

@@ -38,7 +38,7 @@ class Diagnostics:
     align: Align
     refine: Refine
     hypothesis: str  # which family the kept pose came from: "features", "axes", "search" or "descriptors"
-    fit: float  # its score on the compared points (point-to-plane when refined, point distances otherwise)
+    fit: float  # its score on the compared points (point-to-plane when refined, point distances otherwise; before the last ICP on every point)
     searched: bool  # whether more hypotheses than the first ones were compared (a poor fit widened, or align="search")
     #: ``None`` when no other distinct pose was refined to the end (the polish stops refining poses
     #: far worse than the best, ``PRUNE_RATIO``: those cannot fit nearly as well)
@@ -51,7 +51,8 @@ class Diagnostics:
     @property
     def surface_fit(self) -> bool:
         """Whether the fit speaks of the surfaces, not of the sampling: ICP ran on every point and the
-        fit was measured on denser samples than the ones encoded and scored."""
+        fit was measured on denser samples than the ones encoded and scored (calibrated on 4096-point
+        samples of whole scans; with ``points=None`` the fit is on the encoded points: ``False``)."""
         return self.refine is Refine.ICP and self.fit_points is not None and min(self.fit_points) > max(self.points)
 
     def to_dict(self) -> dict[str, Any]:
@@ -74,8 +75,8 @@ class RegistrationResult:
             rotation (``refine="none"``; exact for fully overlapping clouds).
         fitness: Open3D's: the fraction of source points with a target point within ``inlier_threshold``
             after the transform (1 for full overlap; low means little overlap, or a wrong result),
-            measured on ``DESCRIPTOR_POINTS`` evenly spread (farthest-point) points of each cloud (all of a
-            smaller one), or on the ``points`` the poses were compared on where those are more (even
+            measured on ``DESCRIPTOR_POINTS`` points of each cloud (farthest-point samples, evenly spread,
+            unless ``sampling="random"``; all of a smaller one), or on the ``points`` the poses were compared on where those are more (even
             spacing keeps the threshold meaningful); :func:`~equivreg.registration.evaluate` on the full clouds gives it for every point.
         inlier_rmse: RMS distance of those inliers (input units).
         inlier_threshold: the distance used (``INLIER_THRESHOLD`` point spacings of those target points).

@@ -115,7 +115,7 @@ class Verified:
 
     rotations: np.ndarray  # [K, 3, 3]
     translations: np.ndarray  # [K, 3]
-    scores: list[float]  # per pose: alignment_score (point-to-plane when polished)
+    scores: list[float]  # per pose: alignment_score (point-to-plane when polished; inf: not scored, rank's eligible)
     best: int  # the kept pose
     hypothesis: int  # the hypothesis it came from (in ``verify``: its rotations, then widen, then the proposals)
     #: ``(fit ratio, angle)`` of the best-fitting pose at least ``DISTINCT_DEG`` from the kept

@@ -27,7 +27,9 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     """Check the hypotheses ``rotations`` ``[K, 3, 3]`` (centroids aligned) on two clouds and keep the best.
 
     With ``steps > 0`` every hypothesis is first refined by :func:`~equivreg.registration.refine.polish`
-    and scored by point-to-plane distances, point distances breaking ties (``TIE_RATIO``); with
+    and scored by point-to-plane distances, point distances breaking ties (``TIE_RATIO``) — without
+    ``refine`` or a proposal's support only the poses the polish did not prune (``PRUNE_RATIO`` after
+    ``PRUNE_AFTER`` steps, by trimmed point distances; the others score ``inf``); with
     ``steps=0`` the hypotheses are scored as they are, by point distances. ``widen`` (with ``steps > 0``;
     e.g. :func:`~equivreg.registration.hypotheses.search_rotations`): more rotations ``[M, 3, 3]``, and
     ``propose``: more full poses from the clouds (e.g. FPFH matches), both polished and ranked with the
@@ -100,7 +102,7 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     origin = np.arange(len(R))
     if refine is not None:
         top = _best_distinct(ranked, src.mean(axis=0), defaults.ICP_POSES, defaults.ICP_THRESHOLD * spacing)
-        after = refine(poses(R[top], t[top]))  # on the whole clouds: judged among themselves, not against
+        after = refine(poses(R[top], t[top]))  # on denser clouds: judged among themselves, not against
         R, t, origin = after[:, :3, :3], after[:, :3, 3], top  # poses that fit only the scored subsample better
         ranked = ranking(R, t, None)
     kept = int(origin[ranked.best])
