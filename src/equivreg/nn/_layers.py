@@ -26,15 +26,23 @@ __all__ = [
 EPS = 1e-6
 
 
-def _channel_matmul(weight: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """``weight [O, C] · x [B, C, 3, ...] -> [B, O, 3, ...]`` as one batched matmul.
+def _channel_matmul(weight: torch.Tensor, x: torch.Tensor, pooled: torch.Tensor | None = None) -> torch.Tensor:
+    """``weight [O, C] · x [B, C, 3, ...] -> [B, O, 3, ...]`` as one batched matmul; with ``pooled``
+    ``[B, P, 3, 1]`` (one vector set per cloud) the input is ``cat([x, pooled])`` (:func:`_with_pooled`,
+    ``C`` = x's + P) and the pooled part's product is taken once per cloud, not once per point.
 
     An explicit ``bmm`` over the expanded (stride-0) weight: ``torch.matmul(weight, x)`` with a
     parameter folds ``x`` into 2-D through transposed copies, which made the encoder 2x slower.
     """
     b, c = x.shape[:2]
-    out = torch.bmm(weight.expand(b, -1, -1), x.reshape(b, c, -1))  # [B, O, 3·...]
-    return out.reshape(b, weight.shape[0], *x.shape[2:])
+    w = weight if pooled is None else weight[:, :c]
+    out = torch.bmm(w.expand(b, -1, -1), x.reshape(b, c, -1)).reshape(b, weight.shape[0], *x.shape[2:])  # [B, O, 3, ...]
+    return out if pooled is None else out + _channel_matmul(weight[:, c:], pooled)
+
+
+def _with_pooled(x: torch.Tensor, pooled: torch.Tensor | None) -> torch.Tensor:
+    """``cat([x, pooled expanded over the points])`` along channels (``x`` itself for ``None``)."""
+    return x if pooled is None else torch.cat([x, pooled.expand(-1, -1, -1, x.shape[-1])], dim=1)
 
 
 def _init_weight(out_channels: int, in_channels: int) -> nn.Parameter:
@@ -51,8 +59,9 @@ class VNLinear(nn.Module):
         self.in_channels, self.out_channels = in_channels, out_channels
         self.weight = _init_weight(out_channels, in_channels)  # [C_out, C_in]
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return _channel_matmul(self.weight, x)
+    def forward(self, x: torch.Tensor, pooled: torch.Tensor | None = None) -> torch.Tensor:
+        """``pooled``: see :func:`_channel_matmul` (the input is then ``cat([x, pooled])``)."""
+        return _channel_matmul(self.weight, x, pooled)
 
     def extra_repr(self) -> str:
         return f"{self.in_channels}, {self.out_channels}"
@@ -77,8 +86,9 @@ class VNLeakyReLU(nn.Module):
         self.negative_slope = float(negative_slope)
         self.direction = _init_weight(1 if share_nonlinearity else channels, channels)  # [C or 1, C]
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return _vn_leaky_relu(x, _channel_matmul(self.direction, x), self.negative_slope)
+    def forward(self, x: torch.Tensor, pooled: torch.Tensor | None = None) -> torch.Tensor:
+        """``pooled``: see :func:`_channel_matmul` (the input is then ``cat([x, pooled])``)."""
+        return _vn_leaky_relu(_with_pooled(x, pooled), _channel_matmul(self.direction, x, pooled), self.negative_slope)
 
     def extra_repr(self) -> str:
         return f"{self.direction.shape[1]}, negative_slope={self.negative_slope}"
@@ -187,18 +197,5 @@ class VNResnetBlock(nn.Module):
         the block's input is ``cat([x, pooled])`` along channels (``C_in = x's + P``): the maps that are
         linear in it (the first direction, the shortcut) then act on the pooled part once per cloud,
         not once per point — the same result, ~30 % fewer multiply-adds."""
-        if pooled is None:
-            whole, direction = x, _channel_matmul(self.actvn_0.direction, x)
-        else:
-            whole = torch.cat([x, pooled.expand(-1, -1, -1, x.shape[-1])], dim=1)
-            direction = _split_matmul(self.actvn_0.direction, x, pooled)
-        dx = self.fc_1(self.actvn_1(self.fc_0(_vn_leaky_relu(whole, direction, self.actvn_0.negative_slope))))
-        if self.shortcut is None:
-            return dx + whole
-        return dx + (self.shortcut(x) if pooled is None else _split_matmul(self.shortcut.weight, x, pooled))
-
-
-def _split_matmul(weight: torch.Tensor, x: torch.Tensor, pooled: torch.Tensor) -> torch.Tensor:
-    """``weight · cat([x, pooled.expand(...)])`` with ``x`` ``[B, C, 3, N]``, ``pooled`` ``[B, P, 3, 1]``."""
-    c = x.shape[1]
-    return _channel_matmul(weight[:, :c], x) + _channel_matmul(weight[:, c:], pooled)
+        dx = self.fc_1(self.actvn_1(self.fc_0(self.actvn_0(x, pooled))))
+        return dx + (_with_pooled(x, pooled) if self.shortcut is None else self.shortcut(x, pooled))

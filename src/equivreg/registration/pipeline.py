@@ -62,11 +62,13 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     with torch.no_grad():
         alignment = model.align(q_src, q_tgt)
     frames = {} if options.align is Align.FEATURES else {i: principal_frames(c.points) for i, c in enumerate(inputs)}
-    dense = functools.cache(lambda i: described_on(inputs[i], options.sampling, options.seed))  # per input, once
-
-    def fit_on(i: int) -> Cloud:  # the denser of the scored and the descriptor sample (FPS: even spacing)
+    @functools.cache  # per input, once
+    def fit_on(i: int) -> Cloud:
+        """The denser of input ``i``'s scored sample and its descriptor sample (FPS: even spacing)."""
         scored = sampled.verified_on[i]
-        return scored if len(scored.points) >= min(len(inputs[i].points), defaults.DESCRIPTOR_POINTS) else dense(i)
+        if len(scored.points) >= min(len(inputs[i].points), defaults.DESCRIPTOR_POINTS):
+            return scored
+        return described_on(inputs[i], options.sampling, options.seed)
 
     def choose(i: int) -> _Chosen:
         """Pair ``i``'s global hypotheses, their verification, the estimate and its fit."""
@@ -76,7 +78,7 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
         src, tgt, fit_a, fit_b = sampled.verified_on[a], sampled.verified_on[b], fit_on(a), fit_on(b)
         icp, finish = _icp(inputs[a], inputs[b], fit_a, fit_b) if options.refine is Refine.ICP else (None, None)
         steps = 0 if options.refine is Refine.NONE else defaults.POLISH_STEPS
-        propose = _proposer(inputs[a], inputs[b], dense(a), dense(b), options) if found.descriptors else None
+        propose = _proposer(fit_a, fit_b, options) if found.descriptors else None
         verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp, propose=propose,
                           normals=(src.normals, tgt.normals))
         if options.refine is Refine.NONE:  # the hypothesis itself, centroids of every point aligned
@@ -113,13 +115,13 @@ def _icp(source: Cloud, target: Cloud, coarse_source: Cloud, coarse_target: Clou
     return (lambda T: refine_icp(coarse_source.points, coarse_target.points, T, threshold=near)), finish
 
 
-def _proposer(source: Cloud, target: Cloud, dense_source: Cloud, dense_target: Cloud, options: RegistrationOptions) -> Proposer:
-    """Descriptor poses of a pair: on the scored clouds, or where an input has more points, on its
-    ``dense_`` samples (:func:`~equivreg.registration.encode.described_on`: FPFH of 1024 points of a room
-    describes metre-wide patches) — and only then with their matches' support, which at the scored
-    density chose worse than the fit alone (``SUPPORT_TIE`` in docs/tuning.md)."""
+def _proposer(dense_source: Cloud, dense_target: Cloud, options: RegistrationOptions) -> Proposer:
+    """Descriptor poses of a pair: on the scored clouds, or where the ``dense_`` samples (the ones the fit
+    is measured on) have more points, on those (FPFH of 1024 points of a room describes metre-wide
+    patches) — and only then with their matches' support, which at the scored density chose worse
+    than the fit alone (``SUPPORT_TIE`` in docs/tuning.md)."""
     def propose(src: np.ndarray, tgt: np.ndarray, normals: tuple[np.ndarray, np.ndarray]) -> Proposal:
-        if len(source.points) <= len(src) and len(target.points) <= len(tgt):
+        if len(dense_source.points) <= len(src) and len(dense_target.points) <= len(tgt):
             return Proposal(descriptor_poses(src, tgt, normals=normals, seed=options.seed))
         return descriptor_proposal(dense_source.points, dense_target.points, normals=(dense_source.normals, dense_target.normals),
                                    seed=options.seed)

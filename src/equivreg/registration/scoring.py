@@ -145,9 +145,9 @@ def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translat
     rotations, translations = np.asarray(rotations, dtype=np.float64), np.asarray(translations, dtype=np.float64)
     scored = np.arange(len(rotations)) if eligible is None else np.flatnonzero(eligible)
     _, some = select(source, target, list(rotations[scored]), list(translations[scored]), max_points=max_points, normals=normals)
-    scores = [float("inf")] * len(rotations)
-    for k, score in zip(scored, some):
-        scores[k] = score
+    scores = np.full(len(rotations), np.inf)
+    scores[scored] = some
+    scores = scores.tolist()
     candidates = scored if support is None else scored[support[scored] >= (1.0 - defaults.SUPPORT_TIE) * np.max(support[scored])]
     best = min(candidates, key=scores.__getitem__)
     floor = defaults.FIT_FLOOR * float(np.sqrt(((target - target.mean(axis=0)) ** 2).sum(axis=1).mean()))
