@@ -52,9 +52,14 @@ def rates_at(rows: list[dict], rmse: float) -> dict[str, float | None]:
 
 
 def report(name: str, rows: list[dict]) -> None:
+    """Per flag regime (``Diagnostics.surface_fit`` picks the constant), the rates at every candidate."""
+    for surface in sorted({bool(r.get("surface")) for r in rows}):
+        report_regime(f"{name}{', surface fit' if surface else ''}", [r for r in rows if bool(r.get("surface")) == surface], surface)
+
+
+def report_regime(name: str, rows: list[dict], surface: bool) -> None:
     wrong = np.array([r["wrong"] for r in rows])
     print(f"\n{name}: {len(rows)} pairs, {wrong.sum()} wrong")
-    surface = all(r.get("surface") for r in rows)  # ICP on every point, fit on denser samples: the other constant
     now = defaults.RELIABLE_RMSE_SURFACE if surface else defaults.RELIABLE_RMSE
     print(f"  {'RELIABLE_RMSE_SURFACE' if surface else 'RELIABLE_RMSE'}  catch  false flag")
     for t in sorted({*RMSE_CANDIDATES, now}):

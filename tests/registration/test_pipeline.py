@@ -314,3 +314,15 @@ def test_an_icp_fit_on_dense_samples_is_judged_by_the_surface_limit():
     between = 0.5 * (defaults.RELIABLE_RMSE_SURFACE + defaults.RELIABLE_RMSE)
     loose = [dataclasses.replace(r, inlier_rmse=between * r.inlier_threshold) for r in (icp, fast)]
     assert icp.reliable and not loose[0].reliable and loose[1].reliable
+
+
+def test_the_surface_limit_does_not_depend_on_points():
+    """Clouds of 1024 < N <= 4096 points are fitted on every point whether ``points`` is the default or
+    ``None``: the same limit applies (the flag must not change with how many points were scored)."""
+    P = asymmetric_cloud(1500, seed=5)
+    Q, _, _ = rotated_copy(P, 60, seed=6)
+    by_default, whole = (register(P, Q, model=TINY, refine="icp", points=n) for n in (1024, None))
+    assert by_default.diagnostics.fit_points == whole.diagnostics.fit_points == (1500, 1500)
+    assert by_default.diagnostics.surface_fit and whole.diagnostics.surface_fit
+    small = register(P[:1000], Q[:1000], model=TINY, refine="icp", points=None)
+    assert not small.diagnostics.surface_fit  # at most the default's points: the sampling's residual

@@ -122,6 +122,6 @@ INLIER_THRESHOLD = ICP_THRESHOLD
 RELIABLE_FITNESS = 0.3
 #: Above this inlier RMSE, as a fraction of the inlier threshold, the fit is loose: not reliable.
 RELIABLE_RMSE = 0.51  # calibrated: benchmarks/calibrate_reliable.py (docs/tuning.md)
-#: ... and this, where ICP ran on every point and the fit was measured on denser samples than the
-#: scored ones (the residual is then the surfaces', not the sampling's; calibrated the same way).
+#: ... and this, where ICP ran on every point and the fit was measured on more than :data:`POINTS`
+#: of each cloud (the residual is then the surfaces', not the sampling's; calibrated the same way).
 RELIABLE_RMSE_SURFACE = 0.41

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -14,7 +13,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ..cloud import point_spacing, principal_frames
+from ..cloud import principal_frames
 from ..errors import InputError
 from ..models import EquivRegModel, load_model
 from . import defaults
@@ -24,9 +23,9 @@ from .evaluation import Evaluation, evaluate
 from .hypotheses import Hypotheses, pair_hypotheses
 from .inputs import Cloud, CloudLike, read_inputs
 from .options import Align, Precision, RegistrationOptions, Refine
-from .refine import Refiner, poses, refine_icp
+from .refine import Refiner, icp_spacing, poses, refine_icp
 from .result import Diagnostics, RegistrationResult, RunnerUp
-from .scoring import Verified, strided
+from .scoring import Verified
 from .verification import Proposer, verify
 
 __all__ = ["register", "register_many"]
@@ -62,7 +61,6 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     with torch.no_grad():
         alignment = model.align(q_src, q_tgt)
     frames = {} if options.align is Align.FEATURES else {i: principal_frames(c.points) for i, c in enumerate(inputs)}
-    @functools.cache  # per input, once
     def fit_on(i: int) -> Cloud:
         """The denser of input ``i``'s scored sample and its descriptor sample (FPS: even spacing)."""
         scored = sampled.verified_on[i]
@@ -75,7 +73,7 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
         a, b = (sampled.slot_input[s] for s in sampled.pair_slots[i])
         found = pair_hypotheses(options.align, alignment.rotation[i].numpy(), q_src[i].numpy(), q_tgt[i].numpy(),
                            frames.get(a), frames.get(b), polished=options.refine is not Refine.NONE)
-        src, tgt, fit_a, fit_b = sampled.verified_on[a], sampled.verified_on[b], fit_on(a), fit_on(b)
+        src, tgt, fit_a, fit_b = sampled.verified_on[a], sampled.verified_on[b], fits[a], fits[b]
         icp, finish = _icp(inputs[a], inputs[b], fit_a, fit_b) if options.refine is Refine.ICP else (None, None)
         steps = 0 if options.refine is Refine.NONE else defaults.POLISH_STEPS
         propose = _proposer(fit_a, fit_b, options) if found.descriptors else None
@@ -94,6 +92,7 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
     bar = tqdm(total=len(pair_inputs), desc="verifying", unit="pair", disable=None if progress else True)
     with ThreadPoolExecutor(max_workers=max(1, min(torch.get_num_threads(), len(pair_inputs)))) as pool, bar:
+        fits = list(pool.map(fit_on, range(len(inputs))))  # once per input, before the pairs that share it
         chosen = [bar.update() or item for item in pool.map(choose, range(len(pair_inputs)))]
     results = [_result(i, chosen[i], sampled, alignment, q_src, q_tgt, labels, model.name, options)
                for i in range(len(pair_inputs))]
@@ -106,7 +105,7 @@ def _icp(source: Cloud, target: Cloud, coarse_source: Cloud, coarse_target: Clou
     dense ones the fit is measured on), then the kept pose ``[4, 4]`` on every point (where the samples are not
     all of them), both within ``ICP_THRESHOLD`` spacings of every target point: at the sparser samples'
     own spacing the poses slid (3DMatch whole fragments, docs/tuning.md)."""
-    near = defaults.ICP_THRESHOLD * point_spacing(strided(target.points, len(target.points), defaults.ICP_POINTS))
+    near = defaults.ICP_THRESHOLD * icp_spacing(target.points)
     whole = len(coarse_source.points) == len(source.points) and len(coarse_target.points) == len(target.points)
 
     def finish(T: np.ndarray) -> np.ndarray:

@@ -125,7 +125,7 @@ def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
         raise ValueError(f"method must be one of {', '.join(kinds)}, got {method!r}")
     threads = torch.get_num_threads()
     src, tgt = (np.ascontiguousarray(strided(c, len(c), max_points), dtype=np.float64) for c in (source, target))
-    spacing = point_spacing(tgt)  # of the points ICP matches against
+    spacing = icp_spacing(target, max_points)  # of the points ICP matches against
     thr = defaults.ICP_THRESHOLD * spacing if threshold is None else threshold
     tgt_cloud, src_cloud = small_gicp.PointCloud(tgt), small_gicp.PointCloud(src)
     tree = small_gicp.KdTree(tgt_cloud, num_threads=threads)
@@ -137,6 +137,12 @@ def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
                             translation_epsilon=defaults.ICP_TRANSLATION_EPS * spacing).T_target_source
            for T0 in starts.reshape(-1, 4, 4)]
     return np.stack(out).reshape(starts.shape)
+
+
+def icp_spacing(target: np.ndarray, max_points: int = defaults.ICP_POINTS) -> float:
+    """The point spacing d̄ of ``target`` ``[N, 3]`` as :func:`icp` sees it (every ``⌈N / max_points⌉``-th
+    point): its default threshold is ``ICP_THRESHOLD`` of it."""
+    return point_spacing(strided(target, len(target), max_points))
 
 
 def refine_icp(source: np.ndarray, target: np.ndarray, transform: np.ndarray, threshold: float | None = None) -> np.ndarray:

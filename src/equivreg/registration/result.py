@@ -51,9 +51,10 @@ class Diagnostics:
     @property
     def surface_fit(self) -> bool:
         """Whether the fit speaks of the surfaces, not of the sampling: ICP ran on every point and the
-        fit was measured on denser samples than the ones encoded and scored (calibrated on 4096-point
-        samples of whole scans; with ``points=None`` the fit is on the encoded points: ``False``)."""
-        return self.refine is Refine.ICP and self.fit_points is not None and min(self.fit_points) > max(self.points)
+        fit was measured on more than the default ``POINTS`` of each cloud (at 1024 points of a room the
+        sampling's own residual sits near the threshold; calibrated on 4096-point samples of whole
+        scans). The same clouds give the same answer whatever ``points`` is."""
+        return self.refine is Refine.ICP and min(self.fit_points or self.points) > defaults.POINTS
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
