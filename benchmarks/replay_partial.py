@@ -1,0 +1,109 @@
+"""What a fit score can tell on partial pairs: every pose polished, scored by several criteria, offline.
+
+    .venv/bin/python benchmarks/replay_partial.py [--suite modelnet-partial] [--asymmetric] [--limit 40] [--seed 7]
+
+Per pair (at 180°, ``make_cases`` with ``--seed``; the page uses seed 0): the principal-frame and
+search rotations (``align="search"``) and the FPFH-RANSAC poses, all polished as ``verify`` does but
+with no pruning. Prints how many pairs have any pose within 10° of the truth, and for each fit
+criterion the recall@5° of the pose it ranks first; then how much better the kept pose fits than the
+best right one where it is wrong, and how well the runner-up ratio (kept fit / best fit ≥ 10° away)
+flags wrong picks. Distances are in target point spacings.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from equivreg.cloud import estimate_normals, point_spacing, principal_frames
+from equivreg.evaluate.benchmark import make_cases
+from equivreg.evaluate.metrics import rotation_errors
+from equivreg.geometry import rotation_error_deg
+from equivreg.registration import defaults
+from equivreg.registration.correspondence import descriptor_poses
+from equivreg.registration.hypotheses import frame_rotations, search_rotations
+from equivreg.registration.refine import _polish
+
+
+def trimmed(d: np.ndarray, f: float) -> float:
+    return float(np.sort(d)[: max(1, int(f * len(d)))].mean())
+
+
+#: name -> score of one pose from its four distance arrays (lower is better); the first is ``verify``'s.
+CRITERIA = {
+    "point-to-plane, trim 0.9 (verify's)": lambda d: 0.5 * (trimmed(d["pf"], 0.9) + trimmed(d["pb"], 0.9)),
+    "point-to-plane, trim 0.7": lambda d: 0.5 * (trimmed(d["pf"], 0.7) + trimmed(d["pb"], 0.7)),
+    "point-to-plane, trim 0.5": lambda d: 0.5 * (trimmed(d["pf"], 0.5) + trimmed(d["pb"], 0.5)),
+    "point distance, trim 0.9": lambda d: 0.5 * (trimmed(d["df"], 0.9) + trimmed(d["db"], 0.9)),
+    "point distance, trim 0.5": lambda d: 0.5 * (trimmed(d["df"], 0.5) + trimmed(d["db"], 0.5)),
+    "fitness within 1 spacing (both ways)": lambda d: -np.mean(d["df"] <= 1) - np.mean(d["db"] <= 1),
+    "fitness within 3 spacings (both ways)": lambda d: -np.mean(d["df"] <= 3) - np.mean(d["db"] <= 3),
+}
+
+
+def pair_poses(case) -> tuple[np.ndarray, np.ndarray, list[dict[str, np.ndarray]]]:
+    """Every polished pose of a case: rotations ``[K, 3, 3]``, their errors ``[K]`` and distances."""
+    src, tgt = case.pair.source, case.pair.target
+    ns, nt = estimate_normals(src), estimate_normals(tgt)
+    (vs, axs), (vt, axt) = principal_frames(src), principal_frames(tgt)
+    rots = np.concatenate([frame_rotations(vs, axs, vt, axt), search_rotations(axs, axt)])
+    found = descriptor_poses(src, tgt, normals=(ns, nt), seed=0)
+    starts_R = np.concatenate([rots, found[:, :3, :3]])
+    starts_t = np.concatenate([tgt.mean(0) - np.einsum("kij,j->ki", rots, src.mean(0)), found[:, :3, 3]])
+    spacing = point_spacing(tgt)
+    R, t, _ = _polish(src, tgt, starts_R, translations=starts_t, target_normals=nt, steps=defaults.POLISH_STEPS, spacing=spacing)
+    tree_s, tree_t = cKDTree(src), cKDTree(tgt)
+    dists = []
+    for Rk, tk in zip(R, t):
+        moved, back = src @ Rk.T + tk, (tgt - tk) @ Rk
+        (df, it), (db, js) = tree_t.query(moved), tree_s.query(back)
+        dists.append({"df": df / spacing, "db": db / spacing,
+                      "pf": np.abs(((moved - tgt[it]) * nt[it]).sum(1)) / spacing,
+                      "pb": np.abs(((back - src[js]) * ns[js]).sum(1)) / spacing})
+    return R, rotation_errors(R, np.broadcast_to(case.pair.rotation, R.shape)), dists
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--suite", default="modelnet-partial")
+    ap.add_argument("--asymmetric", action="store_true")
+    ap.add_argument("--limit", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=7)
+    a = ap.parse_args()
+    defaults.PRUNE_RATIO = np.inf  # every pose polished to the end: the criteria see the same poses
+    cases, label = make_cases(a.suite, (180.0,), limit=a.limit, seed=a.seed, asymmetric=a.asymmetric)
+    pairs = [pair_poses(c) for c in cases]
+    print(f"{a.suite}{' --asymmetric' if a.asymmetric else ''}: {label}; 180°, seed {a.seed}")
+    print(f"pairs with any polished pose within 10° of the truth: {sum(e.min() < 10 for _, e, _ in pairs)} of {len(pairs)}")
+    print("\n| criterion | recall@5° of its first pose | median error (°) |\n|---|---|---|")
+    for name, score in CRITERIA.items():
+        picked = [e[int(np.argmin([score(d) for d in ds]))] for _, e, ds in pairs]
+        print(f"| {name} | {np.mean(np.array(picked) < 5):.2f} | {np.median(picked):.1f} |")
+    verify_score = next(iter(CRITERIA.values()))
+    ratios, overlap, runner, wrong = [], [], [], []
+    for R, e, ds in pairs:
+        s = np.array([verify_score(d) for d in ds])
+        b = int(np.argmin(s))
+        away = rotation_error_deg(torch.from_numpy(R), torch.from_numpy(R[b]).expand(len(R), 3, 3)).numpy() >= defaults.DISTINCT_DEG
+        runner.append(s[b] / s[away].min() if away.any() else 0.0)
+        wrong.append(e[b] > 10)
+        if wrong[-1] and (e < 10).any():
+            r = np.flatnonzero(e < 10)[int(np.argmin(s[e < 10]))]  # the best-fitting right pose
+            ratios.append(s[r] / s[b])
+            overlap.append([0.5 * (np.mean(ds[k]["df"] <= 3) + np.mean(ds[k]["db"] <= 3)) for k in (b, r)])
+    runner, wrong = np.array(runner), np.array(wrong)
+    print(f"\nwrong picks (> 10°): {wrong.sum()}; where a right pose existed, its best fit / the kept one's: "
+          f"10/50/90 % = {np.percentile(ratios, [10, 50, 90]).round(2).tolist() if ratios else '-'}")
+    if overlap:
+        o = np.median(overlap, axis=0)
+        print(f"  their overlap (share within 3 spacings, both ways), median: kept {o[0]:.2f}, best right {o[1]:.2f}")
+    print("runner-up ratio ≥ r as a flag: catches / false flags")
+    for r in (0.7, 0.8, 0.9, 0.95):
+        print(f"  r = {r:.2f}: {np.mean(runner[wrong] >= r):.2f} / {np.mean(runner[~wrong] >= r):.2f}")
+
+
+if __name__ == "__main__":
+    main()
