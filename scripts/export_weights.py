@@ -62,6 +62,7 @@ def main() -> None:
     p.add_argument("--card-only", action="store_true", help="keep the shipped weights and the card's training facts "
                    "(the run may be gone) and replace only its benchmark section, from --results")
     p.add_argument("--data-note", help="how the data sources were made (for the card)")
+    p.add_argument("--note", help="anything else the card must say (e.g. the runs this one continued from)")
     p.add_argument("--results", type=Path, help="a `equivreg benchmark all` output folder (its json/): adds the "
                    "benchmark's equivreg rows at the largest angle to the card")
     args = p.parse_args()
@@ -96,7 +97,7 @@ def main() -> None:
 - **Training**: exported at step {payload.get('step')} (the best validation) of a run of {sum(v['steps'] for k, v in config.items() if k.startswith('stage'))} steps ({', '.join(f"stage {k[-1]}: {v['steps']}" for k, v in config.items() if k.startswith('stage') and v['steps'])}); the run took {hours:.2f} hours of optimiser steps (validation and checkpoints not counted) on {platform.machine()} with {torch.get_num_threads()} CPU threads (exported {date.today()}).
 - **Validation at the exported step** (held-out shapes): occupancy IoU {last_val.get('val_iou', 'n/a')}, mean rotation error of resampled pairs {last_val.get('val_rotation_error_deg', 'n/a')}°.
 - Exported with `python scripts/export_weights.py {args.run_dir} {args.name} --checkpoint {args.checkpoint}`.
-"""
+{"- **Note**: " + args.note + chr(10) if args.note else ""}"""
     if args.results:
         card += benchmark_section(args.results, args.name)
     (WEIGHTS_DIR / f"{args.name}.md").write_text(card)
