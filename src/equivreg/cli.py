@@ -86,6 +86,10 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
                    "rotated copies are exact only with 1)")
     p.add_argument("--device", default="cpu", help="where the encoder runs: cpu (default), cuda, cuda:1 ... (needs a CUDA "
                    "build of torch and a GPU)")
+    p.add_argument("--compile", action="store_true",
+                   help="run the encoder through torch.compile (needs a C++ compiler): batches of pairs 1.05-1.2x "
+                        "faster after a one-off compilation (~35 s the first time on a machine, ~4-8 s later); for "
+                        "--pairs batches of many pairs, not for one pair")
     p.add_argument("--match-points", action=argparse.BooleanOptionalAction, default=True,
                    help="subsample both clouds of a pair to the smaller one's count, so that the encoder sees "
                    "one density on both sides (default: on)")
@@ -206,7 +210,7 @@ def _benchmark_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparse
                        f"{defaults.ICP_POSES} distinct poses refined by point-to-plane ICP, the best then on up to {defaults.ICP_POINTS} points), "
                        f"equivreg(search) with {SEARCH_SET} more hypotheses spread over all rotations (default on the scan suites and speed); "
                        "unrefined closed forms: equivreg(verify) the same hypotheses, equivreg(features) the paper's method alone, "
-                       "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; "
+                       "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; equivreg(compiled) the default with --compile (its compilation inside the timings); "
                        "equivreg@WEIGHTS runs with other weights (e.g. equivreg@tiny-7scenes)")
     bench.add_argument("--angles", default="0,30,60,90,120,150,180", help="max initial angles (default 0,30,...,180)")
     bench.add_argument("--limit", type=_int_at_least(1), help="shapes / meshes / frames / fragment pairs per suite (7scenes-partial: frame pairs per gap; evenly spread; "
@@ -366,7 +370,8 @@ def _check_output(args: argparse.Namespace) -> None:
 
 def _registration_options(args: argparse.Namespace) -> dict:
     return {"points": args.points or None, "sampling": args.sampling, "seed": args.seed, "refine": args.refine,
-            "votes": args.votes, "match_points": args.match_points, "align": args.align, "device": args.device}
+            "votes": args.votes, "match_points": args.match_points, "align": args.align, "device": args.device,
+            "compile": args.compile}
 
 
 def _cmd_register(args: argparse.Namespace) -> int:

@@ -326,3 +326,36 @@ def test_the_surface_limit_does_not_depend_on_points():
     assert by_default.diagnostics.surface_fit and whole.diagnostics.surface_fit
     small = register(P[:1000], Q[:1000], model=TINY, refine="icp", points=None)
     assert not small.diagnostics.surface_fit  # at most the default's points: the sampling's residual
+
+
+def test_compile_gives_the_same_answers():
+    """``compile=True`` runs the encoder through torch.compile: the same features to float32 rounding,
+    so the same poses (or, where inductor cannot compile here, a warning and the plain encoder)."""
+    import warnings
+
+    from equivreg.models import load_model
+
+    model = load_model("tiny")
+    P = asymmetric_cloud(300, seed=2)
+    Q, _, _ = rotated_copy(P, 120, seed=4)
+    plain = register(P, Q, model=model, points=256)
+    with warnings.catch_warnings(record=True):  # a missing C++ compiler falls back (next test)
+        warnings.simplefilter("always")
+        fast = register(P, Q, model=model, points=256, compile=True)
+    assert np.allclose(fast.transformation, plain.transformation, atol=1e-4)
+    assert np.allclose(fast.diagnostics.fit, plain.diagnostics.fit, rtol=1e-4)
+
+
+def test_compile_falls_back_with_a_warning(monkeypatch):
+    def broken(fn, **kwargs):
+        def call(*a):
+            raise RuntimeError("no C++ compiler found\nmore detail")
+        return call
+
+    monkeypatch.setattr(torch, "compile", broken)
+    P = asymmetric_cloud(300, seed=2)
+    Q, _, _ = rotated_copy(P, 120, seed=4)
+    plain = register(P, Q, model=TINY, points=256)
+    with pytest.warns(RuntimeWarning, match="torch.compile failed .*no C\\+\\+ compiler found\\); encoding without it"):
+        fallback = register(P, Q, model=TINY, points=256, compile=True)
+    assert np.allclose(fallback.transformation, plain.transformation)

@@ -379,6 +379,7 @@ _VARIANTS = {
     "axes": {"align": "axes", "refine": "none"},
     "verify": {"align": "verify", "refine": "none"},
     "search": {"align": "search"},  # refined (fast), like equivreg
+    "compiled": {"compile": True},  # the default with torch.compile of the encoder (its compilation timed too)
 }
 
 

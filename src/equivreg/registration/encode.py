@@ -6,7 +6,9 @@ mean of its votes' features (the ``sampling`` subset plus ``votes − 1`` random
 
 from __future__ import annotations
 
+import warnings
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -104,6 +106,7 @@ def encode(model: EquivRegModel, clouds: list[list[np.ndarray]], options: Regist
     by_size: dict[int, list[int]] = defaultdict(list)
     for idx, (_, sub) in enumerate(items):
         by_size[len(sub)].append(idx)
+    forward = compiled(model) if options.compile else model.encode
     bar = tqdm(total=len(items), desc="encoding", unit="cloud", disable=None if progress else True)
     with torch.no_grad(), torch.random.fork_rng(devices=[]), bar:
         torch.manual_seed(options.seed)
@@ -111,9 +114,27 @@ def encode(model: EquivRegModel, clouds: list[list[np.ndarray]], options: Regist
             for j in range(0, len(idxs), options.batch_size):
                 chunk = idxs[j : j + options.batch_size]
                 batch = torch.from_numpy(np.stack([items[k][1] for k in chunk])).to(device=options.device, dtype=dtype)
-                q = model.encode(batch).to("cpu", torch.float64)  # [b, C, 3]
+                q = forward(batch).to("cpu", torch.float64)  # [b, C, 3]
                 for k, qk in zip(chunk, q):
                     slot = items[k][0]
                     sums[slot] = qk if sums[slot] is None else sums[slot] + qk
                 bar.update(len(chunk))
     return [total / len(subs) for total, subs in zip(sums, clouds)]
+
+
+def compiled(model: EquivRegModel) -> Callable[[torch.Tensor], torch.Tensor]:
+    """``model.encode`` through ``torch.compile``, made once per model; where inductor cannot compile
+    (no C++ compiler, an unsupported device), a warning and the model's own ``encode`` instead."""
+    if "_compiled_encode" not in model.__dict__:
+        model.__dict__["_compiled_encode"] = torch.compile(model.encode, dynamic=False)
+
+    def forward(batch: torch.Tensor) -> torch.Tensor:
+        try:
+            return model.__dict__["_compiled_encode"](batch)
+        except Exception as err:  # torch._dynamo's BackendCompilerFailed and the compilers' own errors
+            warnings.warn(f"compile=True: torch.compile failed ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}); "
+                          "encoding without it", RuntimeWarning, stacklevel=2)
+            model.__dict__["_compiled_encode"] = model.encode
+            return model.encode(batch)
+
+    return forward

@@ -95,6 +95,11 @@ class RegistrationOptions:
     seed: int = 0
     #: where the encoder runs (``"cpu"``, ``"cuda"``, ``"cuda:1"``)
     device: str | torch.device = "cpu"
+    #: run the encoder through ``torch.compile`` (inductor; needs a C++ compiler): the encoder alone
+    #: 1.4-1.7x faster, batches of 1024-point pairs 1.05-1.2x, after a one-off compilation per
+    #: process and batch shape (~35 s on a machine's first use, ~4-8 s from its on-disk cache):
+    #: for batches of many pairs (docs/benchmarks.md, *torch.compile at inference*)
+    compile: bool = False
     refine: Refine = Refine.FAST
     #: encode clouds larger than ``points`` this many times and average the features
     votes: int = 1
