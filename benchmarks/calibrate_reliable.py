@@ -46,7 +46,8 @@ def statistics(cases, refine: str) -> list[dict]:
 
 
 def rates_at(rows: list[dict], rmse: float) -> dict[str, float | None]:
-    """:func:`~equivreg.evaluate.metrics.flag_rates` with ``RELIABLE_RMSE = rmse``, the other checks as shipped."""
+    """:func:`~equivreg.evaluate.metrics.flag_rates` with the RMSE limit (``RELIABLE_RMSE`` or, for
+    surface fits, ``RELIABLE_RMSE_SURFACE``) at ``rmse``, the other checks as shipped."""
     flagged = [r["ambiguous"] or r["fitness"] < defaults.RELIABLE_FITNESS or r["rmse_ratio"] > rmse for r in rows]
     return flag_rates(flagged, [r["wrong"] for r in rows])
 

@@ -3,8 +3,8 @@
     .venv/bin/python benchmarks/replay_partial.py [--suite modelnet-partial] [--asymmetric] [--limit 40] [--seed 7]
 
 Per pair (at 180°, ``make_cases`` with ``--seed``; the page uses seed 0): the principal-frame and
-search rotations (``align="search"``) and the FPFH-RANSAC poses, all polished as ``verify`` does but
-with no pruning. Prints how many pairs have any pose within 10° of the truth, and for each fit
+search rotations (``align="search"``) and the FPFH-RANSAC poses (of the clouds as given, seed 0), all
+polished by ``verify``'s polish but none pruned. Prints how many pairs have any pose within 10° of the truth, and for each fit
 criterion the recall@5° of the pose it ranks first; then how much better the kept pose fits than the
 best right one where it is wrong, and how well the runner-up ratio (kept fit / best fit ≥ 10° away)
 flags wrong picks. Distances are in target point spacings.
@@ -19,7 +19,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from equivreg.cloud import estimate_normals, point_spacing, principal_frames
-from equivreg.evaluate.benchmark import make_cases
+from equivreg.evaluate.benchmark import WRONG_OBJECT_DEG, make_cases
 from equivreg.evaluate.metrics import rotation_errors
 from equivreg.geometry import rotation_error_deg
 from equivreg.registration import defaults
@@ -34,10 +34,10 @@ def trimmed(d: np.ndarray, f: float) -> float:
 
 #: name -> score of one pose from its four distance arrays (lower is better); the first is ``verify``'s.
 CRITERIA = {
-    "point-to-plane, trim 0.9 (verify's)": lambda d: 0.5 * (trimmed(d["pf"], 0.9) + trimmed(d["pb"], 0.9)),
+    f"point-to-plane, trim {defaults.TRIM} (verify's)": lambda d: 0.5 * (trimmed(d["pf"], defaults.TRIM) + trimmed(d["pb"], defaults.TRIM)),
     "point-to-plane, trim 0.7": lambda d: 0.5 * (trimmed(d["pf"], 0.7) + trimmed(d["pb"], 0.7)),
     "point-to-plane, trim 0.5": lambda d: 0.5 * (trimmed(d["pf"], 0.5) + trimmed(d["pb"], 0.5)),
-    "point distance, trim 0.9": lambda d: 0.5 * (trimmed(d["df"], 0.9) + trimmed(d["db"], 0.9)),
+    f"point distance, trim {defaults.TRIM}": lambda d: 0.5 * (trimmed(d["df"], defaults.TRIM) + trimmed(d["db"], defaults.TRIM)),
     "point distance, trim 0.5": lambda d: 0.5 * (trimmed(d["df"], 0.5) + trimmed(d["db"], 0.5)),
     "fitness within 1 spacing (both ways)": lambda d: -np.mean(d["df"] <= 1) - np.mean(d["db"] <= 1),
     "fitness within 3 spacings (both ways)": lambda d: -np.mean(d["df"] <= 3) - np.mean(d["db"] <= 3),
@@ -73,11 +73,11 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=40)
     ap.add_argument("--seed", type=int, default=7)
     a = ap.parse_args()
-    defaults.PRUNE_RATIO = np.inf  # every pose polished to the end: the criteria see the same poses
+    defaults.PRUNE_AFTER = defaults.POLISH_STEPS  # never pruned: every criterion sees every pose polished
     cases, label = make_cases(a.suite, (180.0,), limit=a.limit, seed=a.seed, asymmetric=a.asymmetric)
     pairs = [pair_poses(c) for c in cases]
     print(f"{a.suite}{' --asymmetric' if a.asymmetric else ''}: {label}; 180°, seed {a.seed}")
-    print(f"pairs with any polished pose within 10° of the truth: {sum(e.min() < 10 for _, e, _ in pairs)} of {len(pairs)}")
+    print(f"pairs with any polished pose within 10° of the truth: {sum(e.min() < WRONG_OBJECT_DEG for _, e, _ in pairs)} of {len(pairs)}")
     print("\n| criterion | recall@5° of its first pose | median error (°) |\n|---|---|---|")
     for name, score in CRITERIA.items():
         picked = [e[int(np.argmin([score(d) for d in ds]))] for _, e, ds in pairs]
@@ -89,9 +89,9 @@ def main() -> None:
         b = int(np.argmin(s))
         away = rotation_error_deg(torch.from_numpy(R), torch.from_numpy(R[b]).expand(len(R), 3, 3)).numpy() >= defaults.DISTINCT_DEG
         runner.append(s[b] / s[away].min() if away.any() else 0.0)
-        wrong.append(e[b] > 10)
-        if wrong[-1] and (e < 10).any():
-            r = np.flatnonzero(e < 10)[int(np.argmin(s[e < 10]))]  # the best-fitting right pose
+        wrong.append(e[b] > WRONG_OBJECT_DEG)
+        if wrong[-1] and (e < WRONG_OBJECT_DEG).any():
+            r = np.flatnonzero(e < WRONG_OBJECT_DEG)[int(np.argmin(s[e < WRONG_OBJECT_DEG]))]  # the best-fitting right pose
             ratios.append(s[r] / s[b])
             overlap.append([0.5 * (np.mean(ds[k]["df"] <= 3) + np.mean(ds[k]["db"] <= 3)) for k in (b, r)])
     runner, wrong = np.array(runner), np.array(wrong)
@@ -102,7 +102,8 @@ def main() -> None:
         print(f"  their overlap (share within 3 spacings, both ways), median: kept {o[0]:.2f}, best right {o[1]:.2f}")
     print("runner-up ratio ≥ r as a flag: catches / false flags")
     for r in (0.7, 0.8, 0.9, 0.95):
-        print(f"  r = {r:.2f}: {np.mean(runner[wrong] >= r):.2f} / {np.mean(runner[~wrong] >= r):.2f}")
+        caught, false = (f"{np.mean(runner[m] >= r):.2f}" if m.any() else "-" for m in (wrong, ~wrong))
+        print(f"  r = {r:.2f}: {caught} / {false}")
 
 
 if __name__ == "__main__":

@@ -88,8 +88,8 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
                    "build of torch and a GPU)")
     p.add_argument("--compile", action="store_true",
                    help="run the encoder through torch.compile (needs a C++ compiler): batches of pairs 1.05-1.2x "
-                        "faster after a one-off compilation (~35 s the first time on a machine, ~4-8 s later); for "
-                        "--pairs batches of many pairs, not for one pair")
+                        "faster after a compilation per batch shape (~35 s the first time on a machine, ~4-8 s "
+                        "later); for --pairs batches of many pairs, not for one pair")
     p.add_argument("--match-points", action=argparse.BooleanOptionalAction, default=True,
                    help="subsample both clouds of a pair to the smaller one's count, so that the encoder sees "
                    "one density on both sides (default: on)")

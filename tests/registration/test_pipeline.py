@@ -328,30 +328,40 @@ def test_the_surface_limit_does_not_depend_on_points():
     assert not small.diagnostics.surface_fit  # at most the default's points: the sampling's residual
 
 
-def test_compile_gives_the_same_answers():
+def test_compile_gives_the_same_answers(monkeypatch):
     """``compile=True`` runs the encoder through torch.compile: the same features to float32 rounding,
-    so the same poses (or, where inductor cannot compile here, a warning and the plain encoder)."""
+    so the same poses (skipped where inductor cannot compile on this machine: the next test)."""
     import warnings
 
     from equivreg.models import load_model
+    from equivreg.registration import encode
 
+    monkeypatch.setattr(encode, "_COMPILED", [])
     model = load_model("tiny")
     P = asymmetric_cloud(300, seed=2)
     Q, _, _ = rotated_copy(P, 120, seed=4)
     plain = register(P, Q, model=model, points=256)
-    with warnings.catch_warnings(record=True):  # a missing C++ compiler falls back (next test)
+    with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fast = register(P, Q, model=model, points=256, compile=True)
+    if any("torch.compile failed" in str(w.message) for w in caught):
+        pytest.skip(f"torch.compile cannot compile here: {caught[0].message}")
+    assert len(encode._COMPILED) == 1 and encode._COMPILED[0] is not type(model).encode  # compiled, not fallen back
     assert np.allclose(fast.transformation, plain.transformation, atol=1e-4)
     assert np.allclose(fast.diagnostics.fit, plain.diagnostics.fit, rtol=1e-4)
 
 
 def test_compile_falls_back_with_a_warning(monkeypatch):
+    import warnings
+
+    from equivreg.registration import encode
+
     def broken(fn, **kwargs):
         def call(*a):
             raise RuntimeError("no C++ compiler found\nmore detail")
         return call
 
+    monkeypatch.setattr(encode, "_COMPILED", [])
     monkeypatch.setattr(torch, "compile", broken)
     P = asymmetric_cloud(300, seed=2)
     Q, _, _ = rotated_copy(P, 120, seed=4)
@@ -359,3 +369,9 @@ def test_compile_falls_back_with_a_warning(monkeypatch):
     with pytest.warns(RuntimeWarning, match="torch.compile failed .*no C\\+\\+ compiler found\\); encoding without it"):
         fallback = register(P, Q, model=TINY, points=256, compile=True)
     assert np.allclose(fallback.transformation, plain.transformation)
+    with warnings.catch_warnings():  # not tried again: no second warning
+        warnings.filterwarnings("error", message="compile=True")
+        register(P, Q, model=TINY, points=256, compile=True)
+    with pytest.raises(InputError, match="compile must be True or False"):
+        register(P, Q, model=TINY, compile="no")
+

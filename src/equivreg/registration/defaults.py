@@ -13,7 +13,7 @@ __all__ = [
     "RANSAC_TRIALS", "RANSAC_DRAWS", "EDGE_SIMILARITY", "RANSAC_INLIER", "DESCRIPTOR_POINTS", "DESCRIPTOR_POOL", "SUPPORT_TIE", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "CAP_AFTER",
     "MATCH_CAP", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO", "FIT_FLOOR", "ICP_THRESHOLD",
     "ICP_MAX_ITERATIONS", "ICP_POSES", "ICP_NORMAL_NEIGHBOURS", "ICP_POINTS", "ICP_TRANSLATION_EPS",
-    "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE", "RELIABLE_RMSE_SURFACE",
+    "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE", "RELIABLE_RMSE_SURFACE", "SURFACE_FIT_POINTS",
 ]
 
 # --- the encoder's input -------------------------------------------------------------------------
@@ -122,6 +122,9 @@ INLIER_THRESHOLD = ICP_THRESHOLD
 RELIABLE_FITNESS = 0.3
 #: Above this inlier RMSE, as a fraction of the inlier threshold, the fit is loose: not reliable.
 RELIABLE_RMSE = 0.51  # calibrated: benchmarks/calibrate_reliable.py (docs/tuning.md)
-#: ... and this, where ICP ran on every point and the fit was measured on more than :data:`POINTS`
-#: of each cloud (the residual is then the surfaces', not the sampling's; calibrated the same way).
+#: ... and this, where ICP ran on every point and the fit was measured on more than
+#: :data:`SURFACE_FIT_POINTS` of each cloud (the residual is then the surfaces', not the sampling's;
+#: calibrated the same way) ...
 RELIABLE_RMSE_SURFACE = 0.41
+#: ... the scored sample's size at which RELIABLE_RMSE was calibrated (the default POINTS).
+SURFACE_FIT_POINTS = 1024

@@ -122,19 +122,29 @@ def encode(model: EquivRegModel, clouds: list[list[np.ndarray]], options: Regist
     return [total / len(subs) for total, subs in zip(sums, clouds)]
 
 
+
+_COMPILED: list[Callable[[EquivRegModel, torch.Tensor], torch.Tensor]] = []  # EquivRegModel.encode, compiled once
+
+
 def compiled(model: EquivRegModel) -> Callable[[torch.Tensor], torch.Tensor]:
-    """``model.encode`` through ``torch.compile``, made once per model; where inductor cannot compile
-    (no C++ compiler, an unsupported device), a warning and the model's own ``encode`` instead."""
-    if "_compiled_encode" not in model.__dict__:
-        model.__dict__["_compiled_encode"] = torch.compile(model.encode, dynamic=False)
+    """``model.encode`` through ``torch.compile`` (one compiled function for every model; each new
+    batch shape or dtype compiles again). Where inductor cannot compile (no C++ compiler, an
+    unsupported build or device) but the plain encoder runs, a warning and the plain encoder from
+    then on; an error of the plain encoder itself is raised as it is."""
 
     def forward(batch: torch.Tensor) -> torch.Tensor:
         try:
-            return model.__dict__["_compiled_encode"](batch)
-        except Exception as err:  # torch._dynamo's BackendCompilerFailed and the compilers' own errors
-            warnings.warn(f"compile=True: torch.compile failed ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}); "
-                          "encoding without it", RuntimeWarning, stacklevel=2)
-            model.__dict__["_compiled_encode"] = model.encode
-            return model.encode(batch)
+            if not _COMPILED:
+                # fallback_random: torch.rand (ball neighbourhoods) draws as without compile
+                _COMPILED.append(torch.compile(EquivRegModel.encode, options={"fallback_random": True}))
+            return _COMPILED[0](model, batch)
+        except Exception as err:  # the compilers' errors vary by torch version and platform
+            failure = getattr(err, "inner_exception", None) or err
+        q = model.encode(batch)  # raises if the input itself is at fault
+        _COMPILED[:] = [EquivRegModel.encode]  # compiling failed: not tried again in this process
+        text = str(failure).strip().splitlines()
+        warnings.warn(f"compile=True: torch.compile failed ({type(failure).__name__}: {text[0] if text else ''}); "
+                      "encoding without it", RuntimeWarning, stacklevel=2)
+        return q
 
     return forward

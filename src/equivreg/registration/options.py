@@ -95,17 +95,17 @@ class RegistrationOptions:
     seed: int = 0
     #: where the encoder runs (``"cpu"``, ``"cuda"``, ``"cuda:1"``)
     device: str | torch.device = "cpu"
-    #: run the encoder through ``torch.compile`` (inductor; needs a C++ compiler): the encoder alone
-    #: 1.4-1.7x faster, batches of 1024-point pairs 1.05-1.2x, after a one-off compilation per
-    #: process and batch shape (~35 s on a machine's first use, ~4-8 s from its on-disk cache):
-    #: for batches of many pairs (docs/benchmarks.md, *torch.compile at inference*)
-    compile: bool = False
     refine: Refine = Refine.FAST
     #: encode clouds larger than ``points`` this many times and average the features
     votes: int = 1
     #: subsample both clouds of a pair to one count (the smaller one's, at most ``points``)
     match_points: bool = True
     align: Align = Align.VERIFY
+    #: run the encoder through ``torch.compile`` (inductor; needs a C++ compiler): the encoder alone
+    #: 1.4-1.7x faster, batches of 1024-point pairs 1.05-1.2x, after a one-off compilation per
+    #: process and batch shape (~35 s on a machine's first use, ~4-8 s from its on-disk cache):
+    #: for batches of many pairs (docs/benchmarks.md, *torch.compile at inference*)
+    compile: bool = False
 
     def __post_init__(self) -> None:
         for name, kind in (("align", Align), ("refine", Refine), ("sampling", Sampling), ("precision", Precision)):
@@ -114,8 +114,9 @@ class RegistrationOptions:
             object.__setattr__(self, "points", _integer(self.points, "points", 1))
         for name, low, high in (("batch_size", 1, None), ("seed", 0, defaults.MAX_SEED), ("votes", 1, None)):
             object.__setattr__(self, name, _integer(getattr(self, name), name, low, high))
-        if not isinstance(self.match_points, (bool, np.bool_)):
-            raise InputError(f"match_points must be True or False, got {self.match_points!r}")
+        for name in ("match_points", "compile"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise InputError(f"{name} must be True or False, got {getattr(self, name)!r}")
         try:
             device = torch.device(self.device)
         except (RuntimeError, TypeError):

@@ -51,10 +51,11 @@ class Diagnostics:
     @property
     def surface_fit(self) -> bool:
         """Whether the fit speaks of the surfaces, not of the sampling: ICP ran on every point and the
-        fit was measured on more than the default ``POINTS`` of each cloud (at 1024 points of a room the
+        fit was measured on more than ``SURFACE_FIT_POINTS`` of each cloud (at 1024 points of a room the
         sampling's own residual sits near the threshold; calibrated on 4096-point samples of whole
-        scans). The same clouds give the same answer whatever ``points`` is."""
-        return self.refine is Refine.ICP and min(self.fit_points or self.points) > defaults.POINTS
+        scans) — that is, both inputs have more points than that. The same clouds give the same answer
+        whatever ``points`` is."""
+        return self.refine is Refine.ICP and min(self.fit_points or self.points) > defaults.SURFACE_FIT_POINTS
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
@@ -133,8 +134,8 @@ class RegistrationResult:
     def reliable(self) -> bool:
         """Whether the result passes the failure checks: not :attr:`ambiguous`, ``fitness`` at least
         ``RELIABLE_FITNESS`` and ``inlier_rmse`` at most ``RELIABLE_RMSE`` of ``inlier_threshold``
-        (``RELIABLE_RMSE_SURFACE`` where ICP ran on every point and the fit was measured on denser
-        samples than the scored ones: :attr:`Diagnostics.surface_fit`; a right pose then fits tighter).
+        (``RELIABLE_RMSE_SURFACE`` where ICP ran on every point and the fit was measured on more than
+        ``SURFACE_FIT_POINTS`` of each cloud: :attr:`Diagnostics.surface_fit`; a right pose then fits tighter).
         ``False`` means: do not trust it without a look (``--plot``). How often it catches wrong
         results, per benchmark suite: ``docs/results.md`` (flag columns); the choice: ``docs/tuning.md``."""
         limit = defaults.RELIABLE_RMSE_SURFACE if self.diagnostics.surface_fit else defaults.RELIABLE_RMSE
