@@ -48,6 +48,9 @@ METRIC_FIELDS = [
 ]
 
 
+#: Seeds the validation's held-out pairs (the same pairs at every validation and in every run).
+VAL_PAIR_SEED = 54321
+
 class _Step(nn.Module):
     """One stage's losses as a module, so that DistributedDataParallel sees the whole forward."""
 
@@ -308,7 +311,7 @@ class Trainer:
         self.model.eval()
         ious, errs = [], []
         occ = OccupancySamples(shapes, n_points=v.points, n_queries=2048, noise=0.0, seed=12345)
-        pairs = PairSamples(shapes, n_points=v.points, n_queries=1, noise=0.0, seed=54321)
+        pairs = PairSamples(shapes, n_points=v.points, n_queries=1, noise=0.0, seed=VAL_PAIR_SEED)
         for i in range(len(shapes)):
             s = {k: t.unsqueeze(0).to(self.device) for k, t in occ[i].items()}
             q = self.model.encode(s["points"])
@@ -393,7 +396,7 @@ class Trainer:
     @torch.no_grad()
     def _validate_scans(self) -> dict[str, float]:
         self.model.eval()
-        pairs = ScanPairSamples(self.scans, self.scan_val_frames, n_points=self.cfg.val.points, seed=54321)
+        pairs = ScanPairSamples(self.scans, self.scan_val_frames, n_points=self.cfg.val.points, seed=VAL_PAIR_SEED)
         errs = []
         for i in range(len(pairs)):
             p = {k: t.unsqueeze(0).to(self.device) for k, t in pairs[i].items()}
