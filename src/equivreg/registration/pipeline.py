@@ -61,6 +61,7 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     with torch.no_grad():
         alignment = model.align(q_src, q_tgt)
     frames = {} if options.align is Align.FEATURES else {i: principal_frames(c.points) for i, c in enumerate(inputs)}
+
     def fit_on(i: int) -> Cloud:
         """The denser of input ``i``'s scored sample and its descriptor sample (FPS: even spacing)."""
         scored = sampled.verified_on[i]

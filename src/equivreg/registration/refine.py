@@ -125,7 +125,7 @@ def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
         raise ValueError(f"method must be one of {', '.join(kinds)}, got {method!r}")
     threads = torch.get_num_threads()
     src, tgt = (np.ascontiguousarray(strided(c, len(c), max_points), dtype=np.float64) for c in (source, target))
-    spacing = point_spacing(tgt)  # of the points ICP matches against (= icp_spacing(target, max_points))
+    spacing = icp_spacing(tgt, max_points)  # of the points ICP matches against
     thr = defaults.ICP_THRESHOLD * spacing if threshold is None else threshold
     tgt_cloud, src_cloud = small_gicp.PointCloud(tgt), small_gicp.PointCloud(src)
     tree = small_gicp.KdTree(tgt_cloud, num_threads=threads)

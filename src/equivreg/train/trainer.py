@@ -51,6 +51,30 @@ METRIC_FIELDS = [
 #: Seeds the validation's held-out pairs (the same pairs at every validation and in every run).
 VAL_PAIR_SEED = 54321
 
+
+def data_split(cfg: TrainConfig) -> tuple[ShapeDataset, ShapeDataset]:
+    """The training and the held-out shapes of ``cfg.data`` (the split seeded by ``cfg.seed``)."""
+    parts = [open_dataset(src, split=_source_split(src, cfg.data.split)) for src in cfg.data.sources]
+    return _split_shapes(parts[0] if len(parts) == 1 else ConcatShapes(parts), cfg.data.val_fraction, cfg.seed)
+
+
+def validation_pairs(val_shapes: ShapeDataset, cfg: TrainConfig) -> tuple[ShapeSubset, PairSamples]:
+    """The validation's shapes (the first ``val.shapes`` held-out ones) and their resampled pairs."""
+    shapes = ShapeSubset(val_shapes, list(range(min(cfg.val.shapes, len(val_shapes)))))
+    return shapes, PairSamples(shapes, n_points=cfg.val.points, n_queries=1, noise=0.0, seed=VAL_PAIR_SEED)
+
+
+@torch.no_grad()
+def closed_form_errors(model: EquivRegModel, pairs: PairSamples | ScanPairSamples, device: torch.device | str = "cpu") -> np.ndarray:
+    """The rotation error (°) of the paper's closed form (Kabsch of the features) on each pair ``[P]``."""
+    errs = []
+    for i in range(len(pairs)):
+        p = {k: t.unsqueeze(0).to(device) for k, t in pairs[i].items()}
+        est = model.align(model.encode(p["source_points"]), model.encode(p["target_points"]))
+        errs.append(float(rotation_error_deg(est.rotation, p["rotation"].to(est.rotation.dtype))[0]))
+    return np.array(errs)
+
+
 class _Step(nn.Module):
     """One stage's losses as a module, so that DistributedDataParallel sees the whole forward."""
 
@@ -189,9 +213,7 @@ class Trainer:
         self.step = 0
         self.best: dict[str, float] = {}
 
-        parts = [open_dataset(src, split=_source_split(src, cfg.data.split)) for src in cfg.data.sources]
-        shapes = parts[0] if len(parts) == 1 else ConcatShapes(parts)
-        self.train_shapes, self.val_shapes = _split_shapes(shapes, cfg.data.val_fraction, cfg.seed)
+        self.train_shapes, self.val_shapes = data_split(cfg)
         self.scans = None
         if any(kind == 3 for kind, _ in cfg.stages):
             if not cfg.data.scans:
@@ -306,19 +328,15 @@ class Trainer:
             return self._validate_scans()
         if len(self.val_shapes) == 0:
             return {}
-        v = self.cfg.val
-        shapes = ShapeSubset(self.val_shapes, list(range(min(v.shapes, len(self.val_shapes)))))
+        shapes, pairs = validation_pairs(self.val_shapes, self.cfg)
         self.model.eval()
-        ious, errs = [], []
-        occ = OccupancySamples(shapes, n_points=v.points, n_queries=2048, noise=0.0, seed=12345)
-        pairs = PairSamples(shapes, n_points=v.points, n_queries=1, noise=0.0, seed=VAL_PAIR_SEED)
+        ious = []
+        occ = OccupancySamples(shapes, n_points=self.cfg.val.points, n_queries=2048, noise=0.0, seed=12345)
         for i in range(len(shapes)):
             s = {k: t.unsqueeze(0).to(self.device) for k, t in occ[i].items()}
             q = self.model.encode(s["points"])
             ious.append(float(occupancy_iou(self.model.occupancy_logits(s["queries"], q), s["occupancy"])[0]))
-            p = {k: t.unsqueeze(0).to(self.device) for k, t in pairs[i].items()}
-            est = self.model.align(self.model.encode(p["source_points"]), self.model.encode(p["target_points"]))
-            errs.append(float(rotation_error_deg(est.rotation, p["rotation"].to(est.rotation.dtype))[0]))
+        errs = closed_form_errors(self.model, pairs, self.device)
         self.model.train()
         return {"val_iou": float(np.mean(ious)), "val_rotation_error_deg": float(np.mean(errs))}
 
@@ -397,11 +415,7 @@ class Trainer:
     def _validate_scans(self) -> dict[str, float]:
         self.model.eval()
         pairs = ScanPairSamples(self.scans, self.scan_val_frames, n_points=self.cfg.val.points, seed=VAL_PAIR_SEED)
-        errs = []
-        for i in range(len(pairs)):
-            p = {k: t.unsqueeze(0).to(self.device) for k, t in pairs[i].items()}
-            est = self.model.align(self.model.encode(p["source_points"]), self.model.encode(p["target_points"]))
-            errs.append(float(rotation_error_deg(est.rotation, p["rotation"].to(est.rotation.dtype))[0]))
+        errs = closed_form_errors(self.model, pairs, self.device)
         self.model.train()
         return {"val_rotation_error_deg": float(np.mean(errs))}
 
