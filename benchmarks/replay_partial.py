@@ -8,6 +8,10 @@ polished by ``verify``'s polish but none pruned. Prints how many pairs have any 
 criterion the recall@5° of the pose it ranks first; then how much better the kept pose fits than the
 best right one where it is wrong, and how well the runner-up ratio (kept fit / best fit ≥ 10° away)
 flags wrong picks. Distances are in target point spacings.
+
+The learned features as the judge (``--weights``, trained against untrained): a pose ``R`` is scored by
+how far the target's feature is from the source's turned by it, ``‖Q_t − Q_s Rᵀ‖² / ½(‖Q_s‖² + ‖Q_t‖²)``
+(the training's consistency term), alone or among the poses that fit within ``FIT_TOLERANCE`` of the best.
 """
 
 from __future__ import annotations
@@ -18,10 +22,11 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from equivreg.cloud import estimate_normals, point_spacing, principal_frames
+from equivreg.cloud import estimate_normals, normalize_cloud, point_spacing, principal_frames
 from equivreg.evaluate.benchmark import WRONG_OBJECT_DEG, make_cases
 from equivreg.evaluate.metrics import rotation_errors
 from equivreg.geometry import rotation_error_deg
+from equivreg.models import load_model
 from equivreg.registration import defaults
 from equivreg.registration.correspondence import descriptor_poses
 from equivreg.registration.hypotheses import frame_rotations, search_rotations
@@ -42,6 +47,18 @@ CRITERIA = {
     "fitness within 1 spacing (both ways)": lambda d: -np.mean(d["df"] <= 1) - np.mean(d["db"] <= 1),
     "fitness within 3 spacings (both ways)": lambda d: -np.mean(d["df"] <= 3) - np.mean(d["db"] <= 3),
 }
+
+
+#: Poses fitting within this factor of the best one are ranked by the features' residual.
+FIT_TOLERANCE = 1.1
+
+
+def feature_residuals(model, case, rotations: np.ndarray) -> np.ndarray:
+    """Per pose ``[K]``: ``‖Q_t − Q_s Rᵀ‖² / ½(‖Q_s‖² + ‖Q_t‖²)`` of ``model``'s features (float64)."""
+    with torch.no_grad():
+        qs, qt = (model.encode(torch.from_numpy(normalize_cloud(c)[0])[None])[0].numpy()
+                  for c in (case.pair.source, case.pair.target))
+    return np.sum((qt - qs @ rotations.transpose(0, 2, 1)) ** 2, axis=(1, 2)) / (0.5 * (np.sum(qs**2) + np.sum(qt**2)))
 
 
 def pair_poses(case) -> tuple[np.ndarray, np.ndarray, list[dict[str, np.ndarray]]]:
@@ -72,6 +89,7 @@ def main() -> None:
     ap.add_argument("--asymmetric", action="store_true")
     ap.add_argument("--limit", type=int, default=40)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--weights", default="tiny,init:tiny", help="comma-separated weights whose features judge too ('' for none)")
     a = ap.parse_args()
     defaults.PRUNE_AFTER = defaults.POLISH_STEPS  # never pruned: every criterion sees every pose polished
     cases, label = make_cases(a.suite, (180.0,), limit=a.limit, seed=a.seed, asymmetric=a.asymmetric)
@@ -83,6 +101,16 @@ def main() -> None:
         picked = [e[int(np.argmin([score(d) for d in ds]))] for _, e, ds in pairs]
         print(f"| {name} | {np.mean(np.array(picked) < 5):.2f} | {np.median(picked):.1f} |")
     verify_score = next(iter(CRITERIA.values()))
+    for weights in filter(None, a.weights.split(",")):
+        model = load_model(weights).double().eval()
+        for tol in (None, FIT_TOLERANCE):
+            picked = []
+            for case, (R, e, ds) in zip(cases, pairs):
+                s, res = np.array([verify_score(d) for d in ds]), feature_residuals(model, case, R)
+                res[s > (tol or np.inf) * s.min()] = np.inf
+                picked.append(e[int(np.argmin(res))])
+            name = f"`{weights}` features" + (f" among poses fitting within {tol}× the best" if tol else " alone")
+            print(f"| {name} | {np.mean(np.array(picked) < 5):.2f} | {np.median(picked):.1f} |")
     ratios, overlap, runner, wrong = [], [], [], []
     for R, e, ds in pairs:
         s = np.array([verify_score(d) for d in ds])
