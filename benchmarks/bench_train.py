@@ -2,12 +2,13 @@
 GFLOP/s that the step reaches.
 
     .venv/bin/python benchmarks/bench_train.py [--presets tiny,small] [--batch1 16] [--batch2 8]
-                                                [--points 1024] [--queries 2048] [--repeats 3] [--compile] [--smoke]
+                                                [--points 1024] [--queries 2048] [--repeats 3] [--compile] [--bf16] [--smoke]
 
 Stage 1: ``batch1`` clouds of ``points`` points + ``queries`` occupancy queries each (the paper: 24 ×
 1024 + 2048). Stage 2: ``batch2`` pairs of 800 points (the mean of U[400, 1200]) with occupancy and
 registration losses. A step is forward + backward + Adam. FLOPs are counted by FlopCounterMode
 (matmuls only); the reference is a 2048² float32 matmul in the same run. Medians of ``--repeats``.
+``--bf16``: the forward under ``torch.autocast`` to bfloat16 (training only; inference stays float32/64).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def batch(kind: int, b: int, n: int, q: int) -> dict[str, torch.Tensor]:
     return out
 
 
-def bench(preset: str, kind: int, data: dict, repeats: int, compile_: bool) -> tuple[float, float]:
+def bench(preset: str, kind: int, data: dict, repeats: int, compile_: bool, bf16: bool = False) -> tuple[float, float]:
     torch.manual_seed(0)
     model = EquivRegModel(ENCODER_PRESETS[preset], DECODER_PRESETS[preset]).train()
     if compile_:
@@ -47,7 +48,8 @@ def bench(preset: str, kind: int, data: dict, repeats: int, compile_: bool) -> t
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
 
     def one():
-        out = step(data, stage, kind)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            out = step(data, stage, kind)
         opt.zero_grad()
         out["loss"].backward()
         opt.step()
@@ -68,6 +70,7 @@ def main() -> None:
     p.add_argument("--queries", type=int, default=2048)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--compile", action="store_true")
+    p.add_argument("--bf16", action="store_true", help="autocast the forward to bfloat16")
     p.add_argument("--smoke", action="store_true")
     p.add_argument("--json")
     args = p.parse_args()
@@ -78,10 +81,10 @@ def main() -> None:
     rows = []
     for preset in args.presets.split(","):
         for kind, b, n in ((1, args.batch1, args.points), (2, args.batch2, max(64, int(args.points * 800 / 1024)))):
-            sec, flops = bench(preset, kind, batch(kind, b, n, args.queries), args.repeats, args.compile)
+            sec, flops = bench(preset, kind, batch(kind, b, n, args.queries), args.repeats, args.compile, args.bf16)
             rows.append({"preset": preset, "stage": kind, "batch": b, "points": n, "seconds_per_step": sec,
                          "gflops": flops / sec / 1e9, "fraction_of_matmul": flops / sec / 1e9 / ref})
-    print(f"training step (forward + backward + Adam), {torch.get_num_threads()} threads, compile={args.compile}; "
+    print(f"training step (forward + backward + Adam), {torch.get_num_threads()} threads, compile={args.compile}, bf16={args.bf16}; "
           f"plain float32 matmul {ref:.0f} GFLOP/s")
     print("| preset | stage | batch x points | s/step | GFLOP/s | of matmul |")
     print("|---|---|---|---|---|---|")
@@ -89,7 +92,7 @@ def main() -> None:
         print(f"| {r['preset']} | {r['stage']} | {r['batch']} x {r['points']} | {r['seconds_per_step']:.2f} | {r['gflops']:.1f} | {r['fraction_of_matmul']:.0%} |")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"matmul_gflops": ref, "compile": args.compile, "results": rows}, f, indent=2)
+            json.dump({"matmul_gflops": ref, "compile": args.compile, "bf16": args.bf16, "results": rows}, f, indent=2)
 
 
 if __name__ == "__main__":
