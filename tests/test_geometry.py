@@ -1,4 +1,6 @@
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -164,3 +166,44 @@ def test_check_cloud_rank():
         check_cloud_rank(line, name="x.ply")
     with pytest.raises(DegenerateInputError, match="coincide"):
         check_cloud_rank(torch.full((20, 3), 3.0, dtype=F64))
+
+
+
+def test_closed_forms_match_roma():
+    """The conversions written here agree with roma's (the library they replace on the inference path)."""
+    roma = pytest.importorskip("roma")
+    g = torch.Generator().manual_seed(3)
+    q = torch.randn(2000, 4, generator=g, dtype=F64)
+    q = q / q.norm(dim=-1, keepdim=True)  # xyzw, as roma reads it
+    R = roma.unitquat_to_rotmat(q)
+    assert torch.allclose(quaternion_to_matrix(roma.quat_xyzw_to_wxyz(q)), R, atol=1e-14)
+    ref = roma.quat_xyzw_to_wxyz(roma.rotmat_to_unitquat(R))
+    assert torch.allclose(matrix_to_quaternion(R), torch.where(ref[:, :1] < 0, -ref, ref), atol=1e-14)
+    rotvec = roma.rotmat_to_rotvec(R)
+    assert torch.allclose(matrix_to_axis_angle(R), rotvec, atol=1e-12)
+    assert torch.allclose(axis_angle_to_matrix(rotvec), R, atol=1e-12)
+    draws = torch.randn(50, 4, generator=torch.Generator().manual_seed(4), dtype=F64)
+    assert torch.allclose(uniform_rotation(50, generator=torch.Generator().manual_seed(4)),
+                          roma.unitquat_to_rotmat(draws / draws.norm(dim=-1, keepdim=True)), atol=1e-14)  # same draws as before
+
+
+def test_matrix_to_quaternion_at_180_degrees_and_axis_angle_near_0():
+    for axis in torch.eye(3, dtype=F64):  # 180° about each axis: only the x, y or z branch is well conditioned
+        R = 2 * torch.outer(axis, axis) - torch.eye(3, dtype=F64)
+        assert torch.allclose(matrix_to_quaternion(R), torch.cat([torch.zeros(1, dtype=F64), axis]), atol=1e-15)
+    v = torch.tensor([3e-7, -1e-7, 2e-7], dtype=F64)
+    assert torch.allclose(matrix_to_axis_angle(axis_angle_to_matrix(v)), v, rtol=1e-9, atol=0)
+    assert torch.allclose(matrix_to_axis_angle(torch.eye(3, dtype=F64)), torch.zeros(3, dtype=F64))
+
+
+def test_kabsch_without_gradients_matches_roma_and_does_not_import_it():
+    roma = pytest.importorskip("roma")
+    M = torch.randn(300, 3, 3, generator=torch.Generator().manual_seed(5), dtype=F64)  # about half of them reflections
+    from equivreg.geometry import _special_procrustes
+
+    assert torch.equal(_special_procrustes(M), roma.special_procrustes(M, method="svd"))
+    code = ("import sys, numpy as np; from equivreg import register; p = np.random.default_rng(0).normal(size=(300, 3)) * [3, 2, 1]; "
+            "register(p, p @ np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]]).T, model='init:tiny', points=256); "
+            "print('roma' in sys.modules, 'torch._dynamo' in sys.modules)")
+    out = subprocess.run([sys.executable, "-W", "ignore", "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "False"]  # importing roma imports torch._dynamo: ~2 s of every CLI call

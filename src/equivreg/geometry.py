@@ -4,11 +4,14 @@ Conventions used everywhere in equivreg:
 
 * points are rows: a cloud is ``[N, 3]`` (or ``[B, N, 3]``), and rotating it by ``R`` gives ``P @ R.T``;
 * ``R`` maps source to target: ``target ≈ source @ R.T + t``;
-* quaternions are ``(w, x, y, z)`` with ``w >= 0`` (roma uses ``xyzw`` internally);
+* quaternions are ``(w, x, y, z)`` with ``w >= 0``;
 * angles are in degrees at the public boundary.
 
-The heavy lifting is done by `roma <https://naver.github.io/roma/>`_ (rotation conversions and a
-special-Procrustes solver whose backward pass is damped when singular values are close).
+The conversions are the closed forms (quaternions from matrices by the best-conditioned of the four
+Shepperd branches). Where gradients flow, the special-Procrustes solve is `roma
+<https://naver.github.io/roma/>`_'s, whose backward pass is damped when singular values are close;
+roma is imported only then: importing it imports ``torch._dynamo`` (about 2 s on these CPUs, more
+than one registration takes).
 """
 
 from __future__ import annotations
@@ -16,7 +19,6 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import roma
 import torch
 
 from .errors import DegenerateInputError
@@ -74,7 +76,7 @@ def random_rotation(
     axis = torch.randn(n, 3, generator=generator, dtype=dtype, device=dev)  # [n, 3]
     axis = axis / axis.norm(dim=-1, keepdim=True)
     angle = torch.rand(n, 1, generator=generator, dtype=dtype, device=dev) * math.radians(max_angle_deg)
-    return roma.rotvec_to_rotmat(axis * angle)
+    return axis_angle_to_matrix(axis * angle)
 
 
 def uniform_rotation(
@@ -92,7 +94,7 @@ def uniform_rotation(
     """
     dev = _generator_device(generator, device)
     q = torch.randn(n, 4, generator=generator, dtype=dtype, device=dev)  # normal in R^4 -> uniform on S^3
-    return roma.unitquat_to_rotmat(q / q.norm(dim=-1, keepdim=True))
+    return quaternion_to_matrix(q[:, [3, 0, 1, 2]])  # the draws read as (x, y, z, w): the rotations roma gave
 
 
 def rotation_error_deg(R_est: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
@@ -105,9 +107,8 @@ def rotation_error_deg(R_est: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
     >>> abs(float(rotation_error_deg(a, torch.eye(3, dtype=torch.float64))) / math.degrees(1e-7) - 1) < 1e-9
     True
     """
-    R_rel = R_est.transpose(-1, -2) @ R_gt
-    q = roma.rotmat_to_unitquat(R_rel)  # [..., 4] xyzw
-    return torch.rad2deg(2.0 * torch.atan2(q[..., :3].norm(dim=-1), q[..., 3].abs()))
+    q = matrix_to_quaternion(R_est.transpose(-1, -2) @ R_gt)  # [..., 4] wxyz, w >= 0
+    return torch.rad2deg(2.0 * torch.atan2(q[..., 1:].norm(dim=-1), q[..., 0]))
 
 
 def chordal_distance(R_est: torch.Tensor, R_gt: torch.Tensor, *, squared: bool = True) -> torch.Tensor:
@@ -125,25 +126,67 @@ def chordal_distance(R_est: torch.Tensor, R_gt: torch.Tensor, *, squared: bool =
 
 
 def matrix_to_quaternion(R: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices ``[..., 3, 3]`` to unit quaternions ``(w, x, y, z)`` with ``w >= 0``."""
-    q = roma.quat_xyzw_to_wxyz(roma.rotmat_to_unitquat(R))
-    return torch.where(q[..., :1] < 0, -q, q)
+    """Rotation matrices ``[..., 3, 3]`` to unit quaternions ``(w, x, y, z)`` with ``w >= 0``.
+
+    Of Shepperd's four closed forms, the one dividing by the largest of ``4w², 4x², 4y², 4z²`` (stable
+    at every angle, 180° included); near-rotations give the nearest unit quaternion's direction.
+
+    >>> q = matrix_to_quaternion(torch.diag(torch.tensor([1.0, -1.0, -1.0])))  # 180° about x
+    >>> bool(torch.allclose(q, torch.tensor([0.0, 1.0, 0.0, 0.0])))
+    True
+    """
+    m = R.reshape(-1, 3, 3)
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m.reshape(-1, 9).unbind(-1)
+    squares = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)  # 4w², 4x², 4y², 4z²
+    a, b, c = m21 - m12, m02 - m20, m10 - m01  # 4wx, 4wy, 4wz
+    d, e, f = m01 + m10, m02 + m20, m12 + m21  # 4xy, 4xz, 4yz
+    rows = torch.stack([torch.stack(r, -1) for r in ((squares[:, 0], a, b, c), (a, squares[:, 1], d, e),
+                                                     (b, d, squares[:, 2], f), (c, e, f, squares[:, 3]))], 1)  # [B, 4, 4]: row k = 4·q_k·q
+    best = squares.argmax(dim=-1)
+    q = rows[torch.arange(len(m), device=m.device), best]  # ∝ q, by a factor 4·q_best > 0
+    q = q / q.norm(dim=-1, keepdim=True)
+    return torch.where(q[:, :1] < 0, -q, q).reshape(*R.shape[:-2], 4)
 
 
 def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
     """Quaternions ``(w, x, y, z)`` ``[..., 4]`` (normalised here) to rotation matrices."""
-    q = q / q.norm(dim=-1, keepdim=True)
-    return roma.unitquat_to_rotmat(roma.quat_wxyz_to_xyzw(q))
+    w, x, y, z = (q / q.norm(dim=-1, keepdim=True)).unbind(-1)
+    rows = ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+    return torch.stack([torch.stack(r, -1) for r in rows], -2)
 
 
 def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices to rotation vectors ``axis·angle`` (radians), ``[..., 3]``."""
-    return roma.rotmat_to_rotvec(R)
+    """Rotation matrices to rotation vectors ``axis·angle`` (radians, angle in ``[0, π]``), ``[..., 3]``."""
+    q = matrix_to_quaternion(R)
+    n = q[..., 1:].norm(dim=-1, keepdim=True)
+    angle = 2.0 * torch.atan2(n, q[..., :1])
+    scale = torch.where(n > 1e-12, angle / n.clamp_min(1e-12), 2.0 / q[..., :1])  # angle / sin(angle/2) -> 2 / w
+    return q[..., 1:] * scale
 
 
 def axis_angle_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
     """Rotation vectors ``axis·angle`` (radians) ``[..., 3]`` to rotation matrices."""
-    return roma.rotvec_to_rotmat(rotvec)
+    angle = rotvec.norm(dim=-1, keepdim=True)
+    half = 0.5 * torch.sinc(angle / (2 * math.pi))  # sin(angle/2) / angle, smooth through 0
+    return quaternion_to_matrix(torch.cat([torch.cos(angle / 2), rotvec * half], dim=-1))
+
+
+def _special_procrustes(M: torch.Tensor, gradient_eps: float = 1e-5) -> torch.Tensor:
+    """The rotation ``R`` maximising ``tr(Rᵀ M)`` for ``M`` ``[B, 3, 3]``: ``U diag(1, 1, det(U Vᵀ)) Vᵀ``.
+
+    Under autograd, roma's solver (the same SVD forward, its backward damped by ``gradient_eps`` where
+    singular values are close); otherwise the SVD here, without importing roma.
+    """
+    if torch.is_grad_enabled() and M.requires_grad:
+        import roma  # noqa: PLC0415 (imports torch._dynamo: ~2 s, only where gradients are needed)
+
+        return roma.special_procrustes(M, gradient_eps=gradient_eps, method="svd")
+    U, _, Vh = torch.linalg.svd(M)
+    flip = torch.linalg.det(U) * torch.linalg.det(Vh) < 0
+    U = torch.cat([U[..., :2], torch.where(flip[:, None, None], -U[..., 2:], U[..., 2:])], dim=-1)
+    return U @ Vh
 
 
 def kabsch(
@@ -197,7 +240,7 @@ def kabsch(
         source, target = source - mu_s.unsqueeze(-2), target - mu_t.unsqueeze(-2)
     cov = target.transpose(-1, -2) @ (w * source)  # [..., 3, 3] = Σ w t sᵀ, R = argmax tr(Rᵀ cov)
     batch = cov.shape[:-2]
-    R = roma.special_procrustes(cov.reshape(-1, 3, 3), gradient_eps=gradient_eps, method="svd").reshape(*batch, 3, 3)
+    R = _special_procrustes(cov.reshape(-1, 3, 3), gradient_eps).reshape(*batch, 3, 3)
     with torch.no_grad():
         sv = torch.linalg.svdvals(cov)
     if center:
