@@ -361,8 +361,8 @@ def test_point_to_plane_score_ignores_sliding_along_the_surface():
 
 def test_select_scores_big_clouds_on_a_subset(monkeypatch):
     sizes = []
-    real = scoring.cKDTree
-    monkeypatch.setattr(scoring, "cKDTree", lambda pts: sizes.append(len(pts)) or real(pts))
+    real = scoring.NearestNeighbours
+    monkeypatch.setattr(scoring, "NearestNeighbours", lambda pts: sizes.append(len(pts)) or real(pts))
     P = asymmetric_cloud(9000, seed=15)
     R = _rotation(16)
     best, scores = select(P, P @ R.T, [np.eye(3), R], max_points=1000)  # every 9th point

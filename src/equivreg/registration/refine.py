@@ -10,10 +10,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from ..cloud import point_spacing
+from ..cloud import NearestNeighbours, point_spacing
 from . import defaults
 from .scoring import strided
 
@@ -68,7 +67,7 @@ def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ta
         shift = -np.einsum("kij,j->ki", rotations, source.mean(axis=0))
     else:
         shift = np.array(translations, dtype=np.float64).reshape(-1, 3) - centre
-    tree = cKDTree(tgt)
+    tree = NearestNeighbours(tgt)
     cap = defaults.MATCH_CAP * (point_spacing(tgt) if spacing is None else spacing)
     n = len(source)
     keep = max(1, int(trim * n))

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
+from ..cloud import NearestNeighbours
 from ..geometry import rotation_error_deg
 from . import defaults
 
@@ -59,12 +59,12 @@ def _trimmed_mean(d: np.ndarray, trim: float) -> float:
 
 
 def alignment_score(source: np.ndarray, target: np.ndarray, rotation: np.ndarray, translation: np.ndarray | None = None,
-                    *, trim: float = defaults.TRIM, trees: tuple[cKDTree, cKDTree] | None = None,
+                    *, trim: float = defaults.TRIM, trees: tuple[NearestNeighbours, NearestNeighbours] | None = None,
                     normals: tuple[np.ndarray, np.ndarray] | None = None) -> float:
     """How far the clouds lie apart after ``target ≈ source @ rotation.T + translation`` (default: the
     translation that aligns the centroids): the mean nearest-neighbour distance, the average of
     source to target and target to source, each over its closest ``trim`` fraction (so partial overlap and outliers
-    do not decide). ``trees``: KD-trees of ``source`` and ``target``, when already built.
+    do not decide). ``trees``: :class:`~equivreg.cloud.NearestNeighbours` of ``source`` and ``target``, when already built.
     ``normals`` (of ``source`` and ``target``, each in its own frame): point-to-plane distances to the
     nearest neighbour's tangent plane instead, which drop the sampling floor of point distances —
     for refined poses, where what is left to tell apart is the surface, not the sampling (on
@@ -75,7 +75,7 @@ def alignment_score(source: np.ndarray, target: np.ndarray, rotation: np.ndarray
     """
     if translation is None:
         translation = target.mean(axis=0) - rotation @ source.mean(axis=0)
-    tree_s, tree_t = trees if trees is not None else (cKDTree(source), cKDTree(target))
+    tree_s, tree_t = trees if trees is not None else (NearestNeighbours(source), NearestNeighbours(target))
     moved, back = source @ rotation.T + translation, (target - translation) @ rotation  # in the other's frame
     forward, i_t = tree_t.query(moved)
     backward, i_s = tree_s.query(back)
@@ -102,7 +102,7 @@ def select(source: np.ndarray, target: np.ndarray, candidates: Sequence[np.ndarr
     if normals is not None:
         normals = (strided(normals[0], len(source), max_points), strided(normals[1], len(target), max_points))
     source, target = scored_points(source, max_points), scored_points(target, max_points)
-    trees = (cKDTree(source), cKDTree(target))
+    trees = (NearestNeighbours(source), NearestNeighbours(target))
     ts = [None] * len(candidates) if translations is None else translations
     scores = [alignment_score(source, target, R, t, trees=trees, normals=normals) for R, t in zip(candidates, ts, strict=True)]
     return int(np.argmin(scores)), scores
