@@ -107,10 +107,10 @@ NORMAL_NEIGHBOURS = 30
 
 
 class NearestNeighbours:
-    """Nearest neighbours in a fixed cloud ``[M, 3]``: ``query(points [N, 3]) -> (distances [N], indices [N])``,
-    as scipy's ``cKDTree.query`` with ``k=1``, by small_gicp's k-d tree on every core (2.4× cKDTree on one
-    thread here, 2.5× on two: the nearest-neighbour queries are most of the polish and the scoring).
-    It holds the GIL, and runs on every core itself.
+    """Nearest neighbours in a fixed cloud ``[M, 3]``: ``query(points [N, 3], k) -> (distances, indices)``,
+    as scipy's ``cKDTree.query``, by small_gicp's k-d tree on every core (nearest: 2.4× cKDTree on one
+    thread here, 2.5× on two; the encoder's 37 nearest of 1024 points: ~1.3× / 1.9×). The queries are
+    most of the polish and the scoring. It holds the GIL, and runs on every core itself.
 
     >>> nn = NearestNeighbours(np.array([[0.0, 0, 0], [1, 0, 0]]))
     >>> d, i = nn.query(np.array([[0.9, 0, 0], [-1.0, 0, 0]]))
@@ -125,8 +125,13 @@ class NearestNeighbours:
         self._threads = torch.get_num_threads()
         self._tree = small_gicp.KdTree(np.ascontiguousarray(points, dtype=np.float64), num_threads=self._threads)
 
-    def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        idx, d2 = self._tree.batch_nearest_neighbor_search(np.ascontiguousarray(points, dtype=np.float64), num_threads=self._threads)
+    def query(self, points: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Distances and indices of each point's nearest (``[N]``), or ``k`` nearest in ascending order (``[N, k]``)."""
+        q = np.ascontiguousarray(points, dtype=np.float64)
+        if k == 1:
+            idx, d2 = self._tree.batch_nearest_neighbor_search(q, num_threads=self._threads)
+        else:
+            idx, d2 = self._tree.batch_knn_search(q, k, num_threads=self._threads)
         return np.sqrt(np.asarray(d2)), np.asarray(idx, dtype=np.intp)
 
 

@@ -36,17 +36,17 @@ def _nearest(points: torch.Tensor, m: int, score=None) -> tuple[torch.Tensor, to
 
 
 def _nearest_kdtree(points: torch.Tensor, m: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`_nearest` without a score, by k-d trees (scipy; CPU): ``O(N log N)`` instead of the
-    ``N × N`` distance matrix, and distances in float64. Self is dropped by index, so duplicate
-    points (which may come first) stay neighbours as with the dense search."""
-    from scipy.spatial import cKDTree
+    """:func:`_nearest` without a score, by k-d trees (:class:`~equivreg.cloud.NearestNeighbours`; CPU):
+    ``O(N log N)`` instead of the ``N × N`` distance matrix, and distances in float64. Self is dropped by
+    index, so duplicate points (which may come first) stay neighbours as with the dense search."""
+    from ..cloud import NearestNeighbours
 
     b, n, _ = points.shape
     if m < 1:  # a single point: no neighbours
         return points.new_zeros(b, n, 0), torch.zeros(b, n, 0, dtype=torch.long)
     vals, idxs = [], []
     for cloud in points.detach().to(torch.float64).numpy():
-        d, i = cKDTree(cloud).query(cloud, k=m + 1, workers=torch.get_num_threads())  # [N, m + 1] ascending
+        d, i = NearestNeighbours(cloud).query(cloud, k=m + 1)  # [N, m + 1] ascending
         keep = i != np.arange(n)[:, None]
         keep[~(~keep).any(axis=1), m] = False  # self not among them (≥ m + 1 duplicates): drop the last
         vals.append(d[keep].reshape(n, m) ** 2)
