@@ -67,10 +67,19 @@ class VNLinear(nn.Module):
         return f"{self.in_channels}, {self.out_channels}"
 
 
+def _vector_dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``⟨a, b⟩`` over the vector axis (dim 2) of ``[B, C, 3, ...]``: ``[B, C, 1, ...]``, as three
+    multiply-adds of the components (2x ``torch.linalg.vecdot`` on CPU, which forms the ``[B, C, 3, ...]``
+    product first)."""
+    out = a[:, :, 0:1] * b[:, :, 0:1]
+    out.addcmul_(a[:, :, 1:2], b[:, :, 1:2])
+    return out.addcmul_(a[:, :, 2:3], b[:, :, 2:3])
+
+
 def _vn_leaky_relu(p: torch.Tensor, d: torch.Tensor, negative_slope: float) -> torch.Tensor:
     """Keep ``p`` where ``⟨p, d⟩ ≥ 0``; elsewhere remove (a fraction ``1 − slope`` of) its component along ``d``."""
-    dot = torch.linalg.vecdot(p, d, dim=2).unsqueeze(2)  # [B, C, 1, ...], without a [B, C, 3, ...] product
-    d_norm_sq = torch.linalg.vecdot(d, d, dim=2).unsqueeze(2)
+    dot = _vector_dot(p, d)  # [B, C, 1, ...]
+    d_norm_sq = _vector_dot(d, d)
     coeff = dot.clamp(max=0.0) / (d_norm_sq + EPS)  # 0 where ⟨p, d⟩ ≥ 0
     return torch.addcmul(p, coeff, d, value=-(1.0 - negative_slope))  # one fused pass (2-3x faster on CPU)
 
@@ -119,7 +128,7 @@ class VNBatchNorm(nn.Module):
         self.bn = nn.BatchNorm1d(channels, momentum=momentum)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        norm = ((x * x).sum(dim=2) + self.eps).sqrt()  # [B, C, ...]
+        norm = (_vector_dot(x, x).squeeze(2) + self.eps).sqrt()  # [B, C, ...]
         b, c = norm.shape[:2]
         norm_bn = self.bn(norm.reshape(b, c, -1)).reshape(norm.shape)
         return x * (norm_bn / norm).unsqueeze(2)
@@ -144,7 +153,7 @@ class VNMaxPool(nn.Module):
 
     def forward(self, x: torch.Tensor, keepdim: bool = False) -> torch.Tensor:
         d = _channel_matmul(self.direction, x)
-        score = (x * d).sum(dim=2)  # [B, C, N]
+        score = _vector_dot(x, d).squeeze(2)  # [B, C, N]
         idx = score.argmax(dim=-1)  # [B, C]
         b, c = idx.shape
         out = x.gather(-1, idx.reshape(b, c, 1, 1).expand(b, c, 3, 1))  # [B, C, 3, 1]
