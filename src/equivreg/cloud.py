@@ -9,7 +9,6 @@ here so that training, inference and evaluation share one definition.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 __all__ = ["CANONICAL_RMS_RADIUS", "NORMAL_RADIUS", "NORMAL_NEIGHBOURS", "normalize_cloud", "farthest_point_indices", "farthest_point_sample",
            "random_indices", "random_sample", "NearestNeighbours", "point_spacing", "open3d_cloud", "estimate_normals", "principal_frames", "relative_gap", "variance_gaps"]
@@ -140,10 +139,10 @@ def point_spacing(points: np.ndarray, sample: int = 2048, seed: int = 0) -> floa
     the scale that ICP thresholds and feature radii are set from, so they fit clouds of any size."""
     rng = np.random.default_rng(seed)
     sub = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
-    tree = cKDTree(points)
-    d = tree.query(sub, k=min(2, len(points)))[0][:, -1]
+    tree = NearestNeighbours(points)
+    d = tree.query(sub, k=min(2, len(points)))[0].reshape(len(sub), -1)[:, -1]
     if (d == 0).any():  # duplicated points would make it 0 (and every normal a constant axis): look past them
-        near = tree.query(sub, k=min(8, len(points)))[0]
+        near = tree.query(sub, k=min(8, len(points)))[0].reshape(len(sub), -1)
         d = np.where(near > 0, near, np.inf).min(axis=1)
         d = d[np.isfinite(d)]
     return float(np.median(d)) if len(d) else 0.0
