@@ -207,3 +207,9 @@ def test_kabsch_without_gradients_matches_roma_and_does_not_import_it():
             "print('roma' in sys.modules, 'torch._dynamo' in sys.modules)")
     out = subprocess.run([sys.executable, "-W", "ignore", "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["False", "False"]  # importing roma imports torch._dynamo: ~2 s of every CLI call
+
+
+def test_axis_angle_gradient_is_finite_at_180_degrees():
+    R = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=F64)).requires_grad_()
+    matrix_to_axis_angle(R).sum().backward()
+    assert bool(torch.isfinite(R.grad).all())

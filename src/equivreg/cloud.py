@@ -121,11 +121,16 @@ class NearestNeighbours:
         import small_gicp
         import torch
 
+        if len(points) == 0:  # small_gicp crashes the interpreter on an empty tree
+            raise ValueError("NearestNeighbours needs at least one point")
+        self._size = len(points)
         self._threads = torch.get_num_threads()
         self._tree = small_gicp.KdTree(np.ascontiguousarray(points, dtype=np.float64), num_threads=self._threads)
 
     def query(self, points: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Distances and indices of each point's nearest (``[N]``), or ``k`` nearest in ascending order (``[N, k]``)."""
+        if not 1 <= k <= self._size:  # small_gicp pads with index 2**64 - 1 instead of failing
+            raise ValueError(f"k = {k}: must lie in [1, {self._size}] (the points in the tree)")
         q = np.ascontiguousarray(points, dtype=np.float64)
         if k == 1:
             idx, d2 = self._tree.batch_nearest_neighbor_search(q, num_threads=self._threads)

@@ -129,7 +129,8 @@ def matrix_to_quaternion(R: torch.Tensor) -> torch.Tensor:
     """Rotation matrices ``[..., 3, 3]`` to unit quaternions ``(w, x, y, z)`` with ``w >= 0``.
 
     Of Shepperd's four closed forms, the one dividing by the largest of ``4w², 4x², 4y², 4z²`` (stable
-    at every angle, 180° included); near-rotations give the nearest unit quaternion's direction.
+    at every angle, 180° included). Meant for rotations: other matrices give a unit quaternion, not
+    the nearest rotation's (use :func:`kabsch` / special Procrustes for that).
 
     >>> q = matrix_to_quaternion(torch.diag(torch.tensor([1.0, -1.0, -1.0])))  # 180° about x
     >>> bool(torch.allclose(q, torch.tensor([0.0, 1.0, 0.0, 0.0])))
@@ -162,7 +163,8 @@ def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
     q = matrix_to_quaternion(R)
     n = q[..., 1:].norm(dim=-1, keepdim=True)
     angle = 2.0 * torch.atan2(n, q[..., :1])
-    scale = torch.where(n > 1e-12, angle / n.clamp_min(1e-12), 2.0 / q[..., :1])  # angle / sin(angle/2) -> 2 / w
+    # angle / sin(angle/2), -> 2 / w at 0; both branches finite (w = 0 at 180°), so gradients are too
+    scale = torch.where(n > 1e-12, angle / n.clamp_min(1e-12), 2.0 / q[..., :1].clamp_min(1e-12))
     return q[..., 1:] * scale
 
 

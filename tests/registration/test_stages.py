@@ -469,3 +469,15 @@ def test_widening_with_nothing_to_add_keeps_the_first_ranking():
     plain = verify(src, tgt, frames)
     empty = verify(src, tgt, frames, widen=np.zeros((0, 3, 3)), propose=lambda s, t, n: Proposal(np.zeros((0, 4, 4))))
     assert empty.widened and empty.proposed == 0 and empty.best == plain.best and np.allclose(empty.rotations, plain.rotations)
+
+
+def test_nearest_neighbours_refuse_what_small_gicp_would_get_wrong():
+    from equivreg.cloud import NearestNeighbours
+
+    with pytest.raises(ValueError, match="at least one point"):
+        NearestNeighbours(np.zeros((0, 3)))  # small_gicp would crash the interpreter
+    nn = NearestNeighbours(np.eye(3))
+    with pytest.raises(ValueError, match="must lie in"):
+        nn.query(np.zeros((2, 3)), k=4)  # small_gicp would pad with index 2**64 - 1
+    d, i = nn.query(np.zeros((2, 3)), k=3)
+    assert d.shape == i.shape == (2, 3) and bool(np.allclose(d, 1.0))
