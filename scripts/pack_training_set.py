@@ -3,7 +3,7 @@
     .venv/bin/python scripts/pack_training_set.py data/mn10vox data/procedural --out .gpu/pack [--shapes 550]
         [--surface 4096] [--queries 2048] [--split train] [--seed 0]
 
-The device tool carries at most 64 MiB with the repository (on 2026-12-17: ~24 MiB of tracked files, and a
+The device tool carries at most 64 MiB with the repository (on 2026-12-17: ~26 MiB of tracked files, and a
 `small` checkpoint to resume from, 18 MiB), and that machine has no Open3D to label occupancy itself. So
 ``--shapes`` shapes, spread evenly over the sources in proportion to their sizes, are written as OccNet shape
 folders (the layout ``equivreg train`` reads) with ``--surface`` surface points in float16 (no normals:
