@@ -101,19 +101,18 @@ def main() -> None:
         picked = [e[int(np.argmin([score(d) for d in ds]))] for _, e, ds in pairs]
         print(f"| {name} | {np.mean(np.array(picked) < 5):.2f} | {np.median(picked):.1f} |")
     verify_score = next(iter(CRITERIA.values()))
+    fits = [np.array([verify_score(d) for d in ds]) for _, _, ds in pairs]  # per pair, per pose
     for weights in filter(None, a.weights.split(",")):
         model = load_model(weights).double().eval()
+        residuals = [feature_residuals(model, case, R) for case, (R, _, _) in zip(cases, pairs)]
         for tol in (None, FIT_TOLERANCE):
             picked = []
-            for case, (R, e, ds) in zip(cases, pairs):
-                s, res = np.array([verify_score(d) for d in ds]), feature_residuals(model, case, R)
-                res[s > (tol or np.inf) * s.min()] = np.inf
-                picked.append(e[int(np.argmin(res))])
+            for (_, e, _), s, res in zip(pairs, fits, residuals):
+                picked.append(e[int(np.argmin(np.where(s > (tol or np.inf) * s.min(), np.inf, res)))])
             name = f"`{weights}` features" + (f" among poses fitting within {tol}× the best" if tol else " alone")
             print(f"| {name} | {np.mean(np.array(picked) < 5):.2f} | {np.median(picked):.1f} |")
     ratios, overlap, runner, wrong = [], [], [], []
-    for R, e, ds in pairs:
-        s = np.array([verify_score(d) for d in ds])
+    for (R, e, ds), s in zip(pairs, fits):
         b = int(np.argmin(s))
         away = rotation_error_deg(torch.from_numpy(R), torch.from_numpy(R[b]).expand(len(R), 3, 3)).numpy() >= defaults.DISTINCT_DEG
         runner.append(s[b] / s[away].min() if away.any() else 0.0)

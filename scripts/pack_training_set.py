@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from equivreg.data.datasets import OccNetDataset
-from equivreg.train.trainer import _source_split
+from equivreg.train.trainer import open_sources
 
 
 def pack_shape(record, folder: Path, surface: int, queries: int, rng: np.random.Generator) -> None:
@@ -52,7 +52,9 @@ def main() -> None:
     out = Path(a.out)
     if out.exists():
         sys.exit(f"pack_training_set: {out} exists; choose another --out (nothing is overwritten)")
-    sets = [OccNetDataset(src, _source_split(src, a.split)) for src in a.sources]  # as training reads them
+    sets = open_sources(a.sources, a.split)  # as training reads them
+    if not all(isinstance(d, OccNetDataset) for d in sets):
+        sys.exit("pack_training_set: every source must be a prepared folder (equivreg prepare --out ...)")
     total = sum(len(d) for d in sets)
     rng = np.random.default_rng(a.seed)
     names = []

@@ -122,7 +122,6 @@ def encode(model: EquivRegModel, clouds: list[list[np.ndarray]], options: Regist
     return [total / len(subs) for total, subs in zip(sums, clouds)]
 
 
-
 _COMPILED: list[Callable[[EquivRegModel, torch.Tensor], torch.Tensor]] = []  # EquivRegModel.encode, compiled once
 
 

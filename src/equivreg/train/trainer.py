@@ -19,7 +19,7 @@ import dataclasses
 import math
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -52,9 +52,14 @@ METRIC_FIELDS = [
 VAL_PAIR_SEED = 54321
 
 
+def open_sources(sources: Sequence[str], split: str | None) -> list[ShapeDataset]:
+    """Each data source as training reads it: ``split`` where the source has splits, every shape where not."""
+    return [open_dataset(src, split=_source_split(src, split)) for src in sources]
+
+
 def data_split(cfg: TrainConfig) -> tuple[ShapeDataset, ShapeDataset]:
     """The training and the held-out shapes of ``cfg.data`` (the split seeded by ``cfg.seed``)."""
-    parts = [open_dataset(src, split=_source_split(src, cfg.data.split)) for src in cfg.data.sources]
+    parts = open_sources(cfg.data.sources, cfg.data.split)
     return _split_shapes(parts[0] if len(parts) == 1 else ConcatShapes(parts), cfg.data.val_fraction, cfg.seed)
 
 
