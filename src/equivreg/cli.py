@@ -199,7 +199,7 @@ def _benchmark_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparse
         "(one scan against the whole surface), 7scenes-resample, 7scenes-partial (frame gaps 1, 10, 25, 45), 3dmatch (with "
         "registration recall; 1024 points of each fragment), 3dmatch-whole (the same pairs, whole fragments, against the field's "
         "5 cm FPFH-RANSAC pipeline; slow, not part of all), "
-        "ablation-neighbours (kNN vs ball), speed, or all (every suite; writes docs/results.md with the plots). "
+        "ablation-neighbours (kNN vs ball vs kernel-weighted ball), speed, or all (every suite; writes docs/results.md with the plots). "
         "Pairs follow the paper's protocol: random axis, angle uniform up to each column's maximum, plus a random "
         "translation. Data: $EQUIVREG_DATA or ../shared/data.",
     )
@@ -210,7 +210,7 @@ def _benchmark_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparse
                        f"{defaults.ICP_POSES} distinct poses refined by point-to-plane ICP, the best then on up to {defaults.ICP_POINTS} points), "
                        f"equivreg(search) with {SEARCH_SET} more hypotheses spread over all rotations (default on the scan suites and speed); "
                        "unrefined closed forms: equivreg(verify) the same hypotheses, equivreg(features) the paper's method alone, "
-                       "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball) the ablation's neighbourhoods; equivreg(compiled) the default with --compile (its compilation inside the timings); "
+                       "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball)/(kernel) the ablation's neighbourhoods on the same weights; equivreg(compiled) the default with --compile (its compilation inside the timings); "
                        "equivreg@WEIGHTS runs with other weights (e.g. equivreg@tiny-7scenes)")
     bench.add_argument("--angles", default="0,30,60,90,120,150,180", help="max initial angles (default 0,30,...,180)")
     bench.add_argument("--limit", type=_int_at_least(1), help="shapes / meshes / frames / fragment pairs per suite (7scenes-partial: frame pairs per gap; evenly spread; "

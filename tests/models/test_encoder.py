@@ -31,6 +31,7 @@ CONFIGS = {
     "knn-mean": EncoderConfig(**TINY),
     "knn-max": EncoderConfig(**TINY, pooling="max"),
     "ball": EncoderConfig(**TINY, radius=0.9),
+    "kernel": EncoderConfig(**TINY, radius=0.9, ball="kernel"),
     "zero-init": EncoderConfig(**TINY, zero_init_residual=True),
 }
 
@@ -42,7 +43,7 @@ def test_encoder_equivariance(name, dtype):
     assert_equivariant(enc, cloud(), in_vector_dim=-1, out_vector_dim=-1, dtype=dtype)
 
 
-@pytest.mark.parametrize("name", ["knn-mean", "knn-max"])
+@pytest.mark.parametrize("name", ["knn-mean", "knn-max", "kernel"])
 def test_encoder_permutation_invariance(name):
     enc = VNResnetPointnet(CONFIGS[name]).to(F64).eval()
     p = cloud()
@@ -80,6 +81,11 @@ def test_presets_and_config_round_trip():
         EncoderConfig(pooling="sum")
     with pytest.raises(ValueError, match="radius"):
         EncoderConfig(radius=-1.0)
+    with pytest.raises(ValueError, match="ball"):
+        EncoderConfig(radius=0.5, ball="gauss")
+    # weights do not depend on the neighbourhood; they do on the widths
+    assert ENCODER_PRESETS["tiny"].same_weights(ENCODER_PRESETS["tiny-kernel"])
+    assert not ENCODER_PRESETS["tiny"].same_weights(ENCODER_PRESETS["small"])
 
 
 def test_model_aligns_rotated_features():

@@ -15,6 +15,7 @@ from equivreg.nn import (
     assert_equivariant,
     ball_indices,
     equivariance_error,
+    kernel_centroids,
     knn_indices,
 )
 
@@ -169,6 +170,28 @@ def test_ball_indices_stay_in_the_ball_when_it_is_full():
     assert torch.equal(lonely.sort(-1).values, knn_indices(p, 4).sort(-1).values)
 
 
+def test_kernel_centroids_weight_the_ball_and_are_continuous(monkeypatch):
+    p = points(n=60)
+    m = kernel_centroids(p, 0.9)
+    d2 = torch.cdist(p, p).square()
+    w = (1 - d2 / 0.81).clamp_min(0) * (1 - torch.eye(60, dtype=F64))
+    expected = (w @ p) / w.sum(-1, keepdim=True)
+    lonely = w.sum(-1) == 0
+    assert bool(lonely.any()) and bool((~lonely).any())  # both cases occur at this radius
+    assert torch.allclose(m[~lonely], expected[~lonely], atol=1e-12)
+    assert torch.equal(m[lonely], p[lonely])  # no neighbour: the point itself (a zero offset)
+    perm = torch.randperm(60)
+    assert torch.allclose(kernel_centroids(p[:, perm], 0.9), m[:, perm], atol=1e-12)  # order-free
+    # a point crossing the ball's edge moves the centroids by little (kNN would swap a neighbour)
+    q = p.clone()
+    q[0, 0] += 1e-6
+    assert float((kernel_centroids(q, 0.9) - m).abs().max()) < 1e-4
+    import equivreg.nn._edge as edge  # row blocks give the same answer
+
+    monkeypatch.setattr(edge, "_BLOCK", 2 * 60 * 7)
+    assert torch.allclose(kernel_centroids(p, 0.9), m, atol=1e-12)
+
+
 def test_edge_init_equals_the_unpooled_edge_convolution():
     torch.manual_seed(0)
     layer = EdgeInit(7, k=5).to(F64)
@@ -181,8 +204,8 @@ def test_edge_init_equals_the_unpooled_edge_convolution():
     assert torch.allclose(layer(p), full.mean(dim=-1), atol=1e-12)
 
 
-@pytest.mark.parametrize("radius", [None, 0.8])
+@pytest.mark.parametrize("radius,ball", [(None, "random"), (0.8, "random"), (0.8, "kernel")])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_edge_init_equivariance(radius, dtype):
-    layer = EdgeInit(8, k=6, radius=radius)
+def test_edge_init_equivariance(radius, ball, dtype):
+    layer = EdgeInit(8, k=6, radius=radius, ball=ball)
     assert_equivariant(layer, points(), in_vector_dim=-1, out_vector_dim=2, dtype=dtype)

@@ -181,6 +181,10 @@ def test_incompatible_resume_is_refused(tmp_path):
     fresh = load_config(tiny_config(tmp_path / "x", steps=(2, 0)), {"init_from": "init:small"})
     with pytest.raises(CheckpointError, match="architecture"):
         train(fresh, progress=False)
+    # ...but other neighbourhoods on the same weights are a fine-tune (tiny -> tiny-kernel)
+    (tmp_path / "y").mkdir()
+    hood = load_config(tiny_config(tmp_path / "y", steps=(0, 1)), {"init_from": "tiny", "preset": "tiny-kernel"})
+    assert train(hood, progress=False)["step"] == 1
     (tmp_path / "run" / "last.pt").write_bytes(b"garbage")
     with pytest.raises(CheckpointError, match="cannot resume from it"):
         train(cfg, progress=False)

@@ -29,7 +29,8 @@ equivreg's comes from its refinement, or is the centroids' offset unrefined). Su
   each fragment; ``3dmatch-whole`` (run by name only): the same pairs whole, ~20k points each, with
   the field's FPFH-RANSAC pipeline at 5 cm beside (``fpfh-ransac-5cm+icp``);
 * ``ablation-neighbours``: kNN vs ball neighbourhoods (k = 20, the supplement's radius 0.2 in the
-  unit cube) with the same weights, on copies / noise / density at 180°.
+  unit cube) vs kernel-weighted balls (:data:`~equivreg.models.encoder.KERNEL_RADIUS`) with the same
+  weights, on copies / noise / density at 180°.
 
 Every suite also reports ``recall_chamfer``, a recall by the symmetry-insensitive modified Chamfer
 distance (:func:`~equivreg.evaluate.metrics.chamfer_right`).
@@ -49,6 +50,7 @@ from tqdm import tqdm
 
 from ..data.perturb import CONDITIONS, RegistrationPair, adjacent_frames_pair, fragment_pair, scan_to_model_pair, virtual_view_pair
 from ..errors import InputError
+from ..models.encoder import KERNEL_RADIUS
 from ..data.sampling import evenly_spaced
 from .methods import DEFAULT_METHODS, METHODS, Estimates, run_method
 from .metrics import (
@@ -373,8 +375,9 @@ def _record(cases: list[Case], scores: list[dict[str, float]], idx: list[int]) -
 #: form, the features being what it compares) or one of ``register``'s ``align`` modes, unrefined
 #: (closed forms: what the hypotheses alone are worth) — except ``search``, refined like ``equivreg``.
 _VARIANTS = {
-    "knn": {"align": "features", "refine": "none"},  # = features: the ablation's label for the default neighbourhoods
-    "ball": {"align": "features", "refine": "none", "radius": BALL_RADIUS},
+    "knn": {"align": "features", "refine": "none", "radius": None},
+    "ball": {"align": "features", "refine": "none", "radius": BALL_RADIUS, "ball": "random"},
+    "kernel": {"align": "features", "refine": "none", "radius": KERNEL_RADIUS, "ball": "kernel"},
     "features": {"align": "features", "refine": "none"},
     "axes": {"align": "axes", "refine": "none"},
     "verify": {"align": "verify", "refine": "none"},
@@ -406,8 +409,8 @@ def _method_opts(method: str, weights: str | None, seed: int) -> tuple[str, dict
         warnings.simplefilter("ignore", UntrainedModelWarning)
         model = load_model(own_weights or weights)
     opts = dict(_VARIANTS.get(variant, {}))
-    if "radius" in opts:
-        model.encoder.edge.radius = opts.pop("radius")
+    if "radius" in opts:  # the ablation: these weights on other neighbourhoods
+        model.encoder.edge.radius, model.encoder.edge.ball = opts.pop("radius"), opts.pop("ball", "random")
     return name, {"model": model, "seed": seed, **opts}
 
 
@@ -454,7 +457,7 @@ def run_suite(suite: str, *, methods: tuple[str, ...] | None = None, angles: tup
     ``asymmetric``: ModelNet suites without :data:`SYMMETRIC_CLASSES`."""
     if methods is None:
         if suite == "ablation-neighbours":
-            methods = ("equivreg(knn)", "equivreg(ball)")
+            methods = ("equivreg(knn)", "equivreg(ball)", "equivreg(kernel)")
         elif suite == WHOLE_FRAGMENTS:
             methods = WHOLE_FRAGMENT_METHODS
         else:

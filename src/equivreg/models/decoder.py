@@ -53,6 +53,7 @@ DECODER_PRESETS: dict[str, DecoderConfig] = {
     "small": DecoderConfig(hidden=128),
     "tiny": DecoderConfig(hidden=64, kind="simple"),
 }
+DECODER_PRESETS["tiny-kernel"] = DECODER_PRESETS["tiny"]  # the same network, other neighbourhoods
 
 
 class CBatchNorm1d(nn.Module):

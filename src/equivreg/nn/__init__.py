@@ -3,7 +3,7 @@
 Feature layout: ``[B, C, 3, ...]`` (batch, channels, vector axis, points...).
 """
 
-from ._edge import EdgeInit, ball_indices, knn_indices
+from ._edge import EdgeInit, ball_indices, kernel_centroids, knn_indices
 from ._layers import (
     VNBatchNorm,
     VNInvariant,
@@ -28,6 +28,7 @@ __all__ = [
     "EdgeInit",
     "knn_indices",
     "ball_indices",
+    "kernel_centroids",
     "EQUIVARIANCE_TOLERANCE",
     "assert_equivariant",
     "equivariance_error",

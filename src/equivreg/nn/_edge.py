@@ -8,7 +8,7 @@ from torch import nn
 
 from ._layers import VNLinear
 
-__all__ = ["knn_indices", "ball_indices", "EdgeInit"]
+__all__ = ["knn_indices", "ball_indices", "kernel_centroids", "EdgeInit"]
 
 
 #: Largest distance block materialised at once (elements): bounds memory for big clouds.
@@ -105,6 +105,36 @@ def ball_indices(points: torch.Tensor, k: int, radius: float, generator: torch.G
         return _nearest(points, k, score)[1]
 
 
+def kernel_centroids(points: torch.Tensor, radius: float) -> torch.Tensor:
+    """Each point's neighbour centroid ``[B, N, 3]`` over every other point within ``radius``, weighted
+    by ``1 − d²/radius²`` (the point itself where none is that near).
+
+    Unlike k nearest or k random in-ball neighbours, the weights are continuous in the points: no
+    neighbour enters or leaves at once under noise, resampling or rounding, and the result depends
+    neither on point order nor on a random state. Distances are taken in row blocks of at most
+    :data:`_BLOCK` elements.
+
+    >>> p = torch.tensor([[[0.0, 0, 0], [0.1, 0, 0], [5, 0, 0]]])
+    >>> kernel_centroids(p, 0.5).shape
+    torch.Size([1, 3, 3])
+    """
+    b, n, _ = points.shape
+    rows = max(1, _BLOCK // max(1, b * n))
+    sq = points.square().sum(dim=-1)  # [B, N]
+    out = []
+    for start in range(0, n, rows):
+        stop = min(n, start + rows)
+        block = points[:, start:stop]
+        w = torch.baddbmm(sq[:, start:stop, None] + sq[:, None, :], block, points.transpose(1, 2), alpha=-2)  # d² [B, rows, N]
+        # 1 − d²/r², clamped: in place where no gradient is taken (2x faster at inference)
+        w = (1 - w / radius**2).clamp_min(0) if w.requires_grad else w.mul_(-1 / radius**2).add_(1).clamp_min_(0)
+        w[:, torch.arange(stop - start), torch.arange(start, stop)] = 0
+        total = w.sum(dim=-1, keepdim=True)
+        centroid = torch.bmm(w, points) / total.clamp_min(torch.finfo(points.dtype).tiny)
+        out.append(torch.where(total > 0, centroid, block))
+    return torch.cat(out, dim=1)
+
+
 class EdgeInit(nn.Module):
     """The encoder's first layer: edge features ``[x_j − x_i, x_i, x_j × x_i]`` over ``k`` neighbours,
     a ``VNLinear(3, out)`` and a mean over the neighbours: ``[B, N, 3] -> [B, out, 3, N]``.
@@ -116,16 +146,30 @@ class EdgeInit(nn.Module):
 
     Args:
         out_channels: VN channels produced.
-        k: neighbours per point.
-        radius: ``None`` for kNN; otherwise ``k`` random neighbours in a ball of this radius.
+        k: neighbours per point (kNN and random ball).
+        radius: ``None`` for kNN; otherwise the ball's radius.
+        ball: with ``radius``: ``"random"``, ``k`` random neighbours in the ball (the supplement's);
+            ``"kernel"``, every point in the ball weighted by ``1 − d²/radius²``
+            (:func:`kernel_centroids`; ``k`` unused).
     """
 
-    def __init__(self, out_channels: int, k: int = 20, radius: float | None = None) -> None:
+    def __init__(self, out_channels: int, k: int = 20, radius: float | None = None, ball: str = "random") -> None:
         super().__init__()
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
-        self.k, self.radius = k, radius
+        if ball not in ("random", "kernel"):
+            raise ValueError(f"ball must be 'random' or 'kernel', got {ball!r}")
+        self.k, self.radius, self.ball = k, radius, ball
         self.linear = VNLinear(3, out_channels)
+
+    def centroids(self, points: torch.Tensor) -> torch.Tensor:
+        """``[B, N, 3] -> [B, N, 3]``: each point's neighbour centroid ``m_i``."""
+        if self.radius is not None and self.ball == "kernel":
+            return kernel_centroids(points, self.radius)
+        b, n, _ = points.shape
+        idx = self.neighbours(points)  # [B, N, k]
+        nbrs = points.gather(1, idx.reshape(b, n * self.k, 1).expand(b, n * self.k, 3))  # [B, N·k, 3]
+        return nbrs.reshape(b, n, self.k, 3).mean(dim=2)
 
     def neighbours(self, points: torch.Tensor) -> torch.Tensor:
         """``[B, N, 3] -> [B, N, k]`` neighbour indices (kNN or ball)."""
@@ -134,12 +178,9 @@ class EdgeInit(nn.Module):
         return ball_indices(points, self.k, self.radius)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
-        b, n, _ = points.shape
-        idx = self.neighbours(points)  # [B, N, k]
-        nbrs = points.gather(1, idx.reshape(b, n * self.k, 1).expand(b, n * self.k, 3))  # [B, N·k, 3]
-        m = nbrs.reshape(b, n, self.k, 3).mean(dim=2)  # [B, N, 3] neighbour centroid
+        m = self.centroids(points)  # [B, N, 3]
         feat = torch.stack([m - points, points, torch.cross(m, points, dim=-1)], dim=1)  # [B, 3, N, 3]
         return self.linear(feat.transpose(2, 3))  # [B, out, 3, N]
 
     def extra_repr(self) -> str:
-        return f"k={self.k}, radius={self.radius}"
+        return f"k={self.k}, radius={self.radius}" + (f", ball={self.ball!r}" if self.radius is not None else "")

@@ -277,7 +277,7 @@ class Trainer:
                 from ..models import load_model
 
                 source = load_model(self.cfg.init_from)
-                if source.encoder_config != self.model.encoder_config or source.decoder_config != self.model.decoder_config:
+                if not source.encoder_config.same_weights(self.model.encoder_config) or source.decoder_config != self.model.decoder_config:
                     raise CheckpointError(f"init_from {self.cfg.init_from!r}: its architecture is not preset {self.cfg.preset!r}'s")
                 self.model.load_state_dict(source.state_dict())
             return
