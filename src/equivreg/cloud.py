@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["CANONICAL_RMS_RADIUS", "NORMAL_RADIUS", "NORMAL_NEIGHBOURS", "normalize_cloud", "farthest_point_indices", "farthest_point_sample",
-           "random_indices", "random_sample", "NearestNeighbours", "point_spacing", "open3d_cloud", "estimate_normals", "principal_frames", "relative_gap", "variance_gaps"]
+           "random_indices", "random_sample", "NearestNeighbours", "point_spacing", "open3d_cloud", "orient_outward", "estimate_normals", "principal_frames", "relative_gap", "variance_gaps"]
 
 #: Clouds enter the encoder centred and scaled to this RMS distance from their centroid, in training
 #: and at inference alike.
@@ -162,12 +162,29 @@ def open3d_cloud(points: np.ndarray, spacing: float | None = None, *, normals: b
     if normals:
         radius = NORMAL_RADIUS * (point_spacing(points) if spacing is None else spacing)
         pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=NORMAL_NEIGHBOURS))
+        pc.normals = o3d.utility.Vector3dVector(orient_outward(np.asarray(pc.points), np.asarray(pc.normals)))
     return pc
+
+
+def orient_outward(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """``normals [N, 3]`` flipped to point away from the centroid of ``points [N, 3]`` (``n·(x − c) ≥ 0``).
+
+    Open3D signs an estimated normal by the coordinate axes, so a turned copy of a cloud gets other
+    signs, and sign-dependent descriptors (FPFH) differ between the two; a sign fixed by the cloud
+    itself turns with it. Measured (2026-12-17, FPFH matches within ``RANSAC_INLIER`` spacings of the
+    truth, 4096 points of 20 whole 3DMatch pairs): 1.4 % of matches right before, 2.3 % after.
+
+    >>> p = np.array([[1.0, 0, 0], [-1, 0, 0]])
+    >>> orient_outward(p, np.array([[-1.0, 0, 0], [-1, 0, 0]])).tolist()
+    [[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]
+    """
+    inward = ((points - points.mean(axis=0)) * normals).sum(axis=1) < 0
+    return np.where(inward[:, None], -normals, normals)
 
 
 def estimate_normals(points: np.ndarray) -> np.ndarray:
     """Unit normals ``[N, 3]`` (Open3D, within :data:`NORMAL_RADIUS` d̄, up to :data:`NORMAL_NEIGHBOURS`
-    neighbours; unoriented) — the ones point-to-plane ICP uses."""
+    neighbours; oriented away from the centroid: :func:`orient_outward`) — the ones point-to-plane ICP and FPFH use."""
     return np.asarray(open3d_cloud(points, normals=True).normals)
 
 

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from equivreg.registration import Proposal, defaults, descriptor_matches, descriptor_proposal, pipeline, rank, verify
+from equivreg.cloud import estimate_normals, point_spacing
+from equivreg.registration import Proposal, defaults, descriptor_matches, descriptor_proposal, fpfh, pipeline, rank, verify
 from equivreg.registration.encode import described_on
 from equivreg.registration.inputs import Cloud
 from equivreg.registration.options import Sampling
@@ -15,6 +16,19 @@ from .test_stages import _err, _rotation, _terrain_crops
 
 def _truth(R: np.ndarray, shift: float = 0.3) -> np.ndarray:
     return poses(R[None], np.full((1, 3), shift))[0]
+
+
+def test_estimated_normals_and_descriptors_turn_with_the_cloud():
+    # Open3D signs estimated normals by the coordinate axes; oriented by the cloud, they turn with it
+    P = _terrain_crops(5)[0]
+    R = _rotation(4)
+    n, n_turned = estimate_normals(P), estimate_normals(P @ R.T)
+    assert np.mean(np.abs((n @ R.T * n_turned).sum(1)) > 0.999) > 0.99  # the same lines...
+    assert np.mean((n @ R.T * n_turned).sum(1) > 0.999) > 0.99  # ...and the same signs
+    d = point_spacing(P)
+    f, f_turned = fpfh(P, d), fpfh(P @ R.T, d)
+    same = np.abs(f - f_turned).sum(1) < 0.01 * np.abs(f).sum(1)  # with Open3D's signs: 0.2 % of points
+    assert same.mean() > 0.95
 
 
 def test_the_truth_explains_more_matches_than_a_slid_pose():
