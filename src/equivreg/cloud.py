@@ -175,8 +175,8 @@ def orient_outward(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     truth, 4096 points of 20 whole 3DMatch pairs): 1.4 % of matches right before, 2.3 % after.
 
     >>> p = np.array([[1.0, 0, 0], [-1, 0, 0]])
-    >>> orient_outward(p, np.array([[-1.0, 0, 0], [-1, 0, 0]])).tolist()
-    [[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]
+    >>> bool((orient_outward(p, np.array([[-1.0, 0, 0], [-1, 0, 0]])) == [[1, 0, 0], [-1, 0, 0]]).all())
+    True
     """
     inward = ((points - points.mean(axis=0)) * normals).sum(axis=1) < 0
     return np.where(inward[:, None], -normals, normals)
