@@ -94,7 +94,7 @@ def main() -> None:
 - **Model**: preset `{config.get('preset')}` — encoder {model.encoder_config.to_dict()}, decoder {None if model.decoder is None else model.decoder_config.to_dict()}; {size_mb:.1f} MB.
 - **Data**: {json.dumps(config.get('data', {}))}{chr(10) + "- **Data preparation**: " + args.data_note if args.data_note else ""}
 - **Command**: `{args.command}`
-- **Training**: exported at step {payload.get('step')} (the best validation) of a run of {sum(v['steps'] for k, v in config.items() if k.startswith('stage'))} steps ({', '.join(f"stage {k[-1]}: {v['steps']}" for k, v in config.items() if k.startswith('stage') and v['steps'])}); the run took {hours:.2f} hours of optimiser steps (validation and checkpoints not counted) on {platform.machine()} with {torch.get_num_threads()} CPU threads (exported {date.today()}).
+- **Training**: exported at step {payload.get('step')} (the best validation) of a run of {sum(v['steps'] for k, v in config.items() if k.startswith('stage'))} steps ({', '.join(f"stage {k[-1]}: {v['steps']}" for k, v in config.items() if k.startswith('stage') and v['steps'])}); the run took {hours:.2f} hours of optimiser steps (validation and checkpoints not counted) on {platform.machine()} with {config.get('threads') or torch.get_num_threads()} CPU thread(s){' (the config' + chr(39) + 's threads)' if config.get('threads') else ''} (exported {date.today()}).
 - **Validation at the exported step** (held-out shapes): occupancy IoU {last_val.get('val_iou', 'n/a')}, mean rotation error of resampled pairs {last_val.get('val_rotation_error_deg', 'n/a')}°.
 - Exported with `python scripts/export_weights.py {args.run_dir} {args.name} --checkpoint {args.checkpoint}`.
 {"- **Note**: " + args.note + chr(10) if args.note else ""}"""
