@@ -185,3 +185,14 @@ def test_load_model_names_and_untrained_warning():
         load_model("init:huge")
     with pytest.raises(CheckpointError, match="unknown weights"):
         load_model("nonsense")
+
+
+def test_shipped_kernel_weights_use_their_neighbourhoods_and_stay_equivariant():
+    model = load_model("tiny-kernel")
+    assert model.trained and model.encoder_config.ball == "kernel" and model.encoder.edge.ball == "kernel"
+    assert model.encoder_config.same_weights(ENCODER_PRESETS["tiny"])
+    enc = model.encoder.to(F64).eval()
+    assert_equivariant(enc, cloud(n=64), in_vector_dim=-1, out_vector_dim=-1, dtype=F64)
+    p = cloud(n=64)
+    with torch.no_grad():  # order-free, unlike random ball sampling
+        assert torch.allclose(enc(p[:, torch.randperm(64)]), enc(p), rtol=1e-10, atol=1e-14)
