@@ -146,7 +146,7 @@ def test_registration_recall_per_scene_on_non_consecutive_pairs():
     assert registration_recall(right, scenes, fragments) == pytest.approx((1 / 2 + 0 / 1) / 2)
     assert registration_recall([True], ["a"], [(4, 5)]) is None
     rec = summarize_registration([0.1, 0.3], [3.0, 3.0], [0.1, 0.35], ["a", "a"], [(0, 5), (0, 9)])
-    assert rec == {"registration_recall": 0.5, "recall_re15_te30": 0.5, "rmse": [0.1, 0.3]}
+    assert rec == {"registration_recall": 0.5, "recall_re15_te30": 0.5, "median_te_m": pytest.approx(0.225), "rmse": [0.1, 0.3]}
 
 
 class _Scene:

@@ -112,11 +112,13 @@ def summarize_registration(rmse: Sequence[float], rot_err: Sequence[float], tran
     """The 3DMatch additions to a record: ``registration_recall`` (RMSE ≤ :data:`RMSE_RECALL_M`, as the
     toolbox's ``p <= err2``), ``recall_re15_te30`` (rotation error < :data:`RECALL_RE_DEG` and translation
     error in metres < :data:`RECALL_TE_M`, both in the fragments' frames), both by
-    :func:`registration_recall`, and the per-pair ``rmse`` (metres, in the pairs' order)."""
+    :func:`registration_recall`, the median translation error ``median_te_m`` (metres, every pair) and
+    the per-pair ``rmse`` (metres, in the pairs' order)."""
     r, re, te = (np.asarray(x, dtype=np.float64) for x in (rmse, rot_err, trans_err))
     return {
         "registration_recall": registration_recall(r <= RMSE_RECALL_M, scenes, fragments),
         "recall_re15_te30": registration_recall((re < RECALL_RE_DEG) & (te < RECALL_TE_M), scenes, fragments),
+        "median_te_m": float(np.median(te)),
         "rmse": [float(x) for x in r],
     }
 

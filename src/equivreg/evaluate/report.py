@@ -72,6 +72,7 @@ _REGISTRATION_COLUMNS = (
     ("registration recall", lambda r: _recall(r["registration_recall"])),
     ("RE<15° & TE<30cm", lambda r: _recall(r["recall_re15_te30"])),
     ("median RMSE (m)", lambda r: f"{np.median(r['rmse']):.3g}"),
+    ("median TE (m)", lambda r: f"{r['median_te_m']:.3g}" if "median_te_m" in r else "–"),
 )
 
 
