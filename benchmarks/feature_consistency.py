@@ -22,15 +22,16 @@ from equivreg.evaluate.benchmark import make_cases
 from equivreg.models import load_model
 
 
-def stages(encoder: torch.nn.Module, points: np.ndarray) -> list[np.ndarray]:
-    """The features ``[C, 3]`` after the edge layer, each block (mean over points) and the output."""
-    x = torch.from_numpy(normalize_cloud(points)[0])[None]
-    net = encoder.blocks[0](encoder.edge(x))
-    out = [encoder.edge(x).mean(-1), net.mean(-1)]
+def stages(encoder: torch.nn.Module, x: np.ndarray) -> list[np.ndarray]:
+    """The features ``[C, 3]`` of a normalised cloud ``x`` after the edge layer, each block (mean over
+    points) and the output ``Q`` (the encoder's forward, step by step)."""
+    edge = encoder.edge(torch.from_numpy(x)[None])
+    net = encoder.blocks[0](edge)
+    out = [edge.mean(-1), net.mean(-1)]
     for pool, block in zip(encoder.pools, encoder.blocks[1:]):
         net = block(net, pooled=pool(net, keepdim=True))
         out.append(net.mean(-1))
-    out.append(encoder(x))
+    out.append(encoder.fc_c(encoder.actvn(encoder.pools[-1](net))))
     return [o[0].numpy() for o in out]
 
 
@@ -52,11 +53,11 @@ def main() -> None:
         diffs, q_ratios, cloud_ratios = [], [], []
         with torch.no_grad():
             for case in cases:
-                a, b = stages(encoder, case.pair.source), stages(encoder, case.pair.target)
+                source, target = normalize_cloud(case.pair.source)[0], normalize_cloud(case.pair.target)[0]
+                a, b = stages(encoder, source), stages(encoder, target)
                 diffs.append([np.linalg.norm(x @ case.pair.rotation.T - y) / np.linalg.norm(x) for x, y in zip(a, b)])
                 q_ratios.append(ratios(a[-1]))
-                centred = normalize_cloud(case.pair.source)[0]
-                cloud_ratios.append(tuple(np.sqrt(r) for r in ratios(centred.T @ centred)))
+                cloud_ratios.append(tuple(np.sqrt(r) for r in ratios(source.T @ source)))
         d = np.median(np.array(diffs), axis=0)
         q, c = np.median(np.array(q_ratios), axis=0), np.median(np.array(cloud_ratios), axis=0)
         print(f"{name}: " + " ".join(f"{v:.3f}" for v in d) + f" | Q s2/s1 {q[0]:.2f} s3/s1 {q[1]:.2f}"

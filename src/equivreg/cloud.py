@@ -162,7 +162,7 @@ def open3d_cloud(points: np.ndarray, spacing: float | None = None, *, normals: b
     if normals:
         radius = NORMAL_RADIUS * (point_spacing(points) if spacing is None else spacing)
         pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=NORMAL_NEIGHBOURS))
-        pc.normals = o3d.utility.Vector3dVector(orient_outward(np.asarray(pc.points), np.asarray(pc.normals)))
+        pc.normals = o3d.utility.Vector3dVector(orient_outward(np.asarray(points, dtype=np.float64), np.asarray(pc.normals)))
     return pc
 
 

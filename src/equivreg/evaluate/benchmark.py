@@ -41,7 +41,7 @@ from __future__ import annotations
 import os
 import warnings
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +50,7 @@ from tqdm import tqdm
 
 from ..data.perturb import CONDITIONS, RegistrationPair, adjacent_frames_pair, fragment_pair, scan_to_model_pair, virtual_view_pair
 from ..errors import InputError
+from ..models import EquivRegModel
 from ..models.encoder import KERNEL_RADIUS
 from ..data.sampling import evenly_spaced
 from .methods import DEFAULT_METHODS, METHODS, Estimates, run_method
@@ -410,8 +411,16 @@ def _method_opts(method: str, weights: str | None, seed: int) -> tuple[str, dict
         model = load_model(own_weights or weights)
     opts = dict(_VARIANTS.get(variant, {}))
     if "radius" in opts:  # the ablation: these weights on other neighbourhoods
-        model.encoder.edge.radius, model.encoder.edge.ball = opts.pop("radius"), opts.pop("ball", "random")
+        model = _on_neighbourhood(model, opts.pop("radius"), opts.pop("ball", "random"))
     return name, {"model": model, "seed": seed, **opts}
+
+
+def _on_neighbourhood(model: EquivRegModel, radius: float | None, ball: str) -> EquivRegModel:
+    """The same weights with the edge layer on other neighbourhoods (a new model: config and layer agree)."""
+    other = EquivRegModel(replace(model.encoder_config, radius=radius, ball=ball), model.decoder_config,
+                          name=model.name, trained=model.trained)
+    other.load_state_dict(model.state_dict())
+    return other.to(next(model.parameters()).dtype).eval()
 
 
 #: Beside :data:`DEFAULT_METHODS` on the scan suites (real and virtual) and in the speed table: the

@@ -9,7 +9,7 @@ from typing import Any, Literal
 import torch
 from torch import nn
 
-from ..nn import EdgeInit, VNLeakyReLU, VNLinear, VNMaxPool, VNMeanPool, VNResnetBlock
+from ..nn import BALLS, EdgeInit, VNLeakyReLU, VNLinear, VNMaxPool, VNMeanPool, VNResnetBlock
 
 __all__ = ["EncoderConfig", "ENCODER_PRESETS", "KERNEL_RADIUS", "VNResnetPointnet"]
 
@@ -48,8 +48,8 @@ class EncoderConfig:
             raise ValueError(f"pooling must be 'mean' or 'max', got {self.pooling!r}")
         if min(self.hidden, self.c_dim, self.k, self.n_blocks) < 1:
             raise ValueError(f"hidden, c_dim, k and n_blocks must be positive: {self}")
-        if self.ball not in ("random", "kernel"):
-            raise ValueError(f"ball must be 'random' or 'kernel', got {self.ball!r}")
+        if self.ball not in BALLS:
+            raise ValueError(f"ball must be one of {BALLS}, got {self.ball!r}")
         if self.radius is not None and self.radius <= 0:
             raise ValueError(f"radius must be positive or None, got {self.radius}")
 

@@ -8,7 +8,10 @@ from torch import nn
 
 from ._layers import VNLinear
 
-__all__ = ["knn_indices", "ball_indices", "kernel_centroids", "EdgeInit"]
+__all__ = ["knn_indices", "ball_indices", "kernel_centroids", "BALLS", "EdgeInit"]
+
+#: The ball neighbourhoods of :class:`EdgeInit` (with a radius): k random points in it, or every point kernel-weighted.
+BALLS = ("random", "kernel")
 
 
 #: Largest distance block materialised at once (elements): bounds memory for big clouds.
@@ -157,8 +160,8 @@ class EdgeInit(nn.Module):
         super().__init__()
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
-        if ball not in ("random", "kernel"):
-            raise ValueError(f"ball must be 'random' or 'kernel', got {ball!r}")
+        if ball not in BALLS:
+            raise ValueError(f"ball must be one of {BALLS}, got {ball!r}")
         self.k, self.radius, self.ball = k, radius, ball
         self.linear = VNLinear(3, out_channels)
 
