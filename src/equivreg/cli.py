@@ -119,7 +119,7 @@ def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparser
         f"distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least {defaults.DISTINCT_DEG:g} deg "
         "away, or null when no other pose came close enough to be refined to the end: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (the runner-up fits "
         "nearly as well: a warning goes to stderr), reliable (not ambiguous, enough fitness, a tight inlier RMSE: "
-        "equivreg.registration.defaults; else a warning), fit_points (points of each cloud fitness and inlier_rmse were measured on), searched (whether more than the first hypotheses were compared: a poor fit's descriptor poses, or --align search).\n"
+        "equivreg.registration.defaults; else a warning), fit_points (points of each cloud fitness and inlier_rmse were measured on), icp_on_every_point (whether ICP refined the kept pose on every point, up to 50k: --refine icp, or the default where both inputs have more than --points' default 1024), searched (whether more than the first hypotheses were compared: a poor fit's descriptor poses, or --align search).\n"
         "--pairs CSV: header 'source,target'; relative paths are taken from the CSV's folder; "
         "each pair's line prints as soon as its batch is done, in input order (JSON adds the CSV line number as 'line'); "
         "a row that cannot be registered prints {line, source, target, error} instead and the others go on; the exit "
@@ -137,7 +137,9 @@ def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparser
                      help="--pairs: pairs registered together; each batch's lines print as soon as it is done (default 16)")
     reg.add_argument("--refine", choices=("fast", "icp", "none"), default="fast",
                      help="fast (default): a few point-to-plane ICP steps for every hypothesis on up to --points "
-                     "points of each cloud before they are compared; icp: then point-to-plane ICP (small_gicp) from the "
+                     "points of each cloud before they are compared, and where both inputs have more than "
+                     f"{defaults.FINISH_POINTS} points (scans given whole) the kept pose refined by point-to-plane ICP on every point "
+                     f"(up to {defaults.ICP_POINTS}); icp: instead point-to-plane ICP (small_gicp) from the "
                      f"{defaults.ICP_POSES} best distinct polished poses on up to {defaults.DESCRIPTOR_POINTS} points of each cloud (or --points), "
                      f"the best refined one kept and refined again on every point (up to {defaults.ICP_POINTS}) "
                      "(better on scene scans, not on resampled shapes); none: the closed-form hypotheses as they are")
@@ -338,7 +340,7 @@ def _warn_result(res) -> None:  # noqa: ANN001
         _warn(
             f"{res.source} -> {res.target}: not reliable: fitness {res.fitness:.2f}, inlier RMSE "
             f"{res.inlier_rmse / max(res.inlier_threshold, 1e-300):.2f} of the inlier distance: little overlap or a loose fit, "
-            f"so the result may be wrong (look at it with --plot{'' if res.diagnostics.refine.value == 'icp' else '; for scans try --refine icp'})"
+            f"so the result may be wrong (look at it with --plot{'' if res.diagnostics.icp_on_every_point else '; for scans try --refine icp'})"
         )
 
 

@@ -308,12 +308,33 @@ def test_an_icp_fit_on_dense_samples_is_judged_by_the_surface_limit():
     P = asymmetric_cloud(6000, seed=5)
     Q, _, _ = rotated_copy(P, 60, seed=6)
     icp = register(P, Q, model=TINY, points=256, refine="icp")
-    fast = register(P, Q, model=TINY, points=256)
+    polished = register(P, Q, model=TINY, points=256, refine="none")
     assert icp.diagnostics.fit_points == (defaults.DESCRIPTOR_POINTS,) * 2 and icp.diagnostics.surface_fit
-    assert not fast.diagnostics.surface_fit and icp.to_dict()["fit_points"] == [defaults.DESCRIPTOR_POINTS] * 2
+    assert not polished.diagnostics.surface_fit and icp.to_dict()["fit_points"] == [defaults.DESCRIPTOR_POINTS] * 2
     between = 0.5 * (defaults.RELIABLE_RMSE_SURFACE + defaults.RELIABLE_RMSE)
-    loose = [dataclasses.replace(r, inlier_rmse=between * r.inlier_threshold) for r in (icp, fast)]
+    loose = [dataclasses.replace(r, inlier_rmse=between * r.inlier_threshold) for r in (icp, polished)]
     assert icp.reliable and not loose[0].reliable and loose[1].reliable
+
+
+def test_the_default_finishes_dense_inputs_by_icp_on_every_point():
+    """Where both inputs have more than FINISH_POINTS, the default refines the kept pose by ICP on every
+    point: on dense independent noisy samples closer to the truth than the same pipeline on 1024 of
+    their points (where nothing is finished), and judged by the surface limit."""
+    from equivreg.registration import defaults
+
+    rot, shift, flags = [], [], []
+    for seed in range(3):
+        A, B = np.split(procedural_points("superellipsoid", seed=seed, n=12_000), 2)  # two independent samples
+        rng = np.random.default_rng(seed)
+        P, Q = (X + rng.normal(scale=0.005, size=X.shape) for X in (A, B))
+        Q, R, t = rotated_copy(Q, 180, seed=seed)
+        dense, sparse = (register(S, T, model=TINY) for S, T in ((P, Q), (P[:1024], Q[:1024])))
+        rot.append([err_deg(r.rotation, R) for r in (dense, sparse)])
+        shift.append([np.abs(r.translation - t).max() for r in (dense, sparse)])
+        flags.append([r.diagnostics.icp_on_every_point for r in (dense, sparse)] + [dense.diagnostics.surface_fit])
+    assert len(P) > defaults.FINISH_POINTS >= 1024 and flags == [[True, False, True]] * 3
+    assert np.mean(rot, axis=0)[0] < np.mean(rot, axis=0)[1] and np.max(shift, axis=0)[0] < np.max(shift, axis=0)[1], (rot, shift)
+    assert dense.to_dict()["icp_on_every_point"] is True
 
 
 def test_the_surface_limit_does_not_depend_on_points():
@@ -321,9 +342,10 @@ def test_the_surface_limit_does_not_depend_on_points():
     ``None``: the same limit applies (the flag must not change with how many points were scored)."""
     P = asymmetric_cloud(1500, seed=5)
     Q, _, _ = rotated_copy(P, 60, seed=6)
-    by_default, whole = (register(P, Q, model=TINY, refine="icp", points=n) for n in (1024, None))
-    assert by_default.diagnostics.fit_points == whole.diagnostics.fit_points == (1500, 1500)
-    assert by_default.diagnostics.surface_fit and whole.diagnostics.surface_fit
+    for refine in ("icp", "fast"):  # the default finishes 1500-point inputs by ICP on every point too
+        by_default, whole = (register(P, Q, model=TINY, refine=refine, points=n) for n in (1024, None))
+        assert by_default.diagnostics.fit_points == whole.diagnostics.fit_points == (1500, 1500)
+        assert by_default.diagnostics.surface_fit and whole.diagnostics.surface_fit
     small = register(P[:1000], Q[:1000], model=TINY, refine="icp", points=None)
     assert not small.diagnostics.surface_fit  # at most the default's points: the sampling's residual
 

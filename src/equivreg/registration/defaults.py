@@ -12,7 +12,7 @@ __all__ = [
     "SPINS", "SEARCH_BASES", "SEARCH_POOL", "SEARCH_FIT", "FPFH_RADIUS", "FPFH_NEIGHBOURS", "DESCRIPTOR_POSES",
     "RANSAC_TRIALS", "RANSAC_DRAWS", "EDGE_SIMILARITY", "RANSAC_INLIER", "DESCRIPTOR_POINTS", "DESCRIPTOR_POOL", "SUPPORT_TIE", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "CAP_AFTER",
     "MATCH_CAP", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO", "FIT_FLOOR", "ICP_THRESHOLD",
-    "ICP_MAX_ITERATIONS", "ICP_POSES", "ICP_NORMAL_NEIGHBOURS", "ICP_POINTS", "ICP_TRANSLATION_EPS",
+    "ICP_MAX_ITERATIONS", "ICP_POSES", "FINISH_POINTS", "ICP_NORMAL_NEIGHBOURS", "ICP_POINTS", "ICP_TRANSLATION_EPS",
     "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE", "RELIABLE_RMSE_SURFACE", "SURFACE_FIT_POINTS",
 ]
 
@@ -108,7 +108,11 @@ ICP_MAX_ITERATIONS = 50
 ICP_POSES = 4
 #: ... with the target's normals from this many neighbours (small_gicp's default) ...
 ICP_NORMAL_NEIGHBOURS = 20
-#: ... on at most this many points of each cloud (every ⌈N / ICP_POINTS⌉-th), ...
+#: The default (``refine="fast"``) refines the kept pose by ICP on every point too (coarse to fine, as
+#: ``refine="icp"`` its best) where both inputs have more points than this (the default ``POINTS``:
+#: the polish saw a sample of them; whole 3DMatch fragments: registration recall 0.80 → 0.86).
+FINISH_POINTS = POINTS
+#: ICP runs on at most this many points of each cloud (every ⌈N / ICP_POINTS⌉-th), ...
 ICP_POINTS = 50_000
 #: ... until a step moves less than this many target point spacings (small_gicp's stopping rule is in
 #: absolute units; its default 1e-3 is 0.08 d̄ on 3DMatch fragments and 0.03 d̄ on ModelNet shapes).

@@ -32,9 +32,10 @@ class Align(str, Enum):
 class Refine(str, Enum):
     """How the hypotheses are refined before they are compared."""
 
-    #: a few point-to-plane steps of every hypothesis on up to ``points`` points
+    #: a few point-to-plane steps of every hypothesis on up to ``points`` points; where both inputs have
+    #: more than ``FINISH_POINTS``, the kept pose then refined by ICP on every point
     FAST = "fast"
-    #: FAST, then ICP (small_gicp) on every point from the ``ICP_POSES`` best distinct polished poses; the best refined one kept
+    #: the polish, then ICP (small_gicp) on every point from the ``ICP_POSES`` best distinct polished poses; the best refined one kept
     ICP = "icp"
     #: the closed-form hypotheses as they are, compared with the centroids aligned
     NONE = "none"

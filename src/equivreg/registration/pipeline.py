@@ -75,20 +75,23 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
         found = pair_hypotheses(options.align, alignment.rotation[i].numpy(), q_src[i].numpy(), q_tgt[i].numpy(),
                            frames.get(a), frames.get(b), polished=options.refine is not Refine.NONE)
         src, tgt, fit_a, fit_b = sampled.verified_on[a], sampled.verified_on[b], fits[a], fits[b]
-        icp, finish = _icp(inputs[a], inputs[b], fit_a, fit_b) if options.refine is Refine.ICP else (None, None)
+        dense = options.refine is Refine.ICP or (options.refine is Refine.FAST and _finished(inputs[a], inputs[b]))
+        icp, finish = _icp(inputs[a], inputs[b], fit_a, fit_b) if dense else (None, None)
         steps = 0 if options.refine is Refine.NONE else defaults.POLISH_STEPS
         propose = _proposer(fit_a, fit_b, options) if found.descriptors else None
-        verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp, propose=propose,
-                          normals=(src.normals, tgt.normals))
+        verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp if options.refine is Refine.ICP else None,
+                          propose=propose, normals=(src.normals, tgt.normals))
         if options.refine is Refine.NONE:  # the hypothesis itself, centroids of every point aligned
             R = found.rotations[verified.hypothesis]
             t, global_pose = inputs[b].points.mean(axis=0) - R @ inputs[a].points.mean(axis=0), None
         else:  # the global estimate is the kept hypothesis before its refinement
             T = poses(verified.rotations[verified.best : verified.best + 1], verified.translations[verified.best : verified.best + 1])[0]
-            T, global_pose = T if finish is None else finish(T), verified.start.copy()
+            if dense:  # refine="icp" refined it on the fit's samples already; the default's finish does so here
+                T = finish(T if options.refine is Refine.ICP else icp(T[None])[0])
+            global_pose = verified.start.copy()
             R, t = T[:3, :3].copy(), T[:3, 3].copy()
         fit = evaluate(fit_a.points, fit_b.points, poses(R[None], t[None])[0])
-        return _Chosen(found, verified, R, t, global_pose, fit, (len(fit_a.points), len(fit_b.points)))
+        return _Chosen(found, verified, R, t, global_pose, fit, (len(fit_a.points), len(fit_b.points)), dense)
 
     # The k-d tree queries release the GIL: pairs are verified on every core at once.
     bar = tqdm(total=len(pair_inputs), desc="verifying", unit="pair", disable=None if progress else True)
@@ -99,6 +102,12 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
                for i in range(len(pair_inputs))]
     seconds = (time.perf_counter() - start) / len(pair_inputs)  # everything, refinement included
     return [dataclasses.replace(r, seconds=seconds) for r in results]
+
+
+def _finished(source: Cloud, target: Cloud) -> bool:
+    """Whether the default (``refine="fast"``) finishes the kept pose by ICP on every point: where both
+    inputs have more than ``FINISH_POINTS`` (the polish saw a sample of them; docs/tuning.md)."""
+    return min(len(source.points), len(target.points)) > defaults.FINISH_POINTS
 
 
 def _icp(source: Cloud, target: Cloud, coarse_source: Cloud, coarse_target: Cloud) -> tuple[Refiner, Callable[[np.ndarray], np.ndarray]]:
@@ -140,6 +149,7 @@ class _Chosen(NamedTuple):
     global_pose: np.ndarray | None
     fit: Evaluation
     fit_points: tuple[int, int]  # points of each cloud the fit was measured on
+    icp_on_every_point: bool  # whether ICP refined the kept pose on every point (up to ICP_POINTS)
 
 
 def _result(i: int, chosen: _Chosen, sampled: Sampled, alignment, q_src: torch.Tensor, q_tgt: torch.Tensor,  # noqa: ANN001
@@ -154,7 +164,8 @@ def _result(i: int, chosen: _Chosen, sampled: Sampled, alignment, q_src: torch.T
                               votes=(len(sampled.clouds[slot_a]), len(sampled.clouds[slot_b])), align=options.align,
                               refine=options.refine, hypothesis=names[verified.hypothesis], fit=verified.scores[verified.best],
                               searched=verified.widened or options.align is Align.SEARCH, runner_up=None if runner is None else RunnerUp(*runner),
-                              global_rotation=before[0], global_translation=before[1], fit_points=chosen.fit_points)
+                              global_rotation=before[0], global_translation=before[1], fit_points=chosen.fit_points,
+                              icp_on_every_point=chosen.icp_on_every_point)
     s = alignment.singular_values[i].numpy()
     resid = float((q_tgt[i] - q_src[i] @ torch.from_numpy(R).T).norm() / q_tgt[i].norm().clamp_min(1e-300))
     return RegistrationResult(rotation=R, translation=t, fitness=fit.fitness, inlier_rmse=fit.inlier_rmse,

@@ -101,14 +101,15 @@ def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ta
 def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, *, method: str = "point-to-plane",
         threshold: float | None = None, max_iterations: int = defaults.ICP_MAX_ITERATIONS,
         max_points: int = defaults.ICP_POINTS) -> np.ndarray:
-    """ICP (small_gicp, on every core) from ``init`` (4x4, default identity): the refined 4x4 transform,
+    """ICP (small_gicp) from ``init`` (4x4, default identity): the refined 4x4 transform,
     target ≈ T·source.
 
     ``init`` may be a stack ``[K, 4, 4]`` of starts: the clouds, the target's normals and k-d tree
     are prepared once and each start is refined (the result is ``[K, 4, 4]``). ``threshold`` (the
     correspondence distance) defaults to ``ICP_THRESHOLD`` d̄ of the target as ICP sees it
     (:func:`~equivreg.cloud.point_spacing`). Clouds over ``max_points`` use every
-    ``⌈N / max_points⌉``-th point. small_gicp runs each start on every core (it holds the GIL). ``method``: ``"point-to-plane"`` or ``"point-to-point"``.
+    ``⌈N / max_points⌉``-th point. small_gicp builds the tree and normals on every core (it holds the GIL) and
+    aligns on one (repeatable to the bit). ``method``: ``"point-to-plane"`` or ``"point-to-point"``.
 
     >>> d = np.random.default_rng(0).normal(size=(3000, 3)); P = d / np.linalg.norm(d, axis=1, keepdims=True) * [3, 2, 1]
     >>> T0 = np.eye(4); T0[:3, :3], T0[:3, 3] = Rotation.from_rotvec([0.03, 0.0, 0.0]).as_matrix(), 0.97  # near the truth
@@ -131,8 +132,10 @@ def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
     if method == "point-to-plane":
         small_gicp.estimate_normals(tgt_cloud, tree, num_neighbors=defaults.ICP_NORMAL_NEIGHBOURS, num_threads=threads)
     starts = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
+    # the alignment on one thread: on more its sums are reduced in a varying order, and the same call
+    # gave poses differing in the last bits (from a polished pose it takes a few iterations: ms)
     out = [small_gicp.align(tgt_cloud, src_cloud, tree, init_T_target_source=T0, registration_type=kinds[method],
-                            max_correspondence_distance=thr, num_threads=threads, max_iterations=max_iterations,
+                            max_correspondence_distance=thr, num_threads=1, max_iterations=max_iterations,
                             translation_epsilon=defaults.ICP_TRANSLATION_EPS * spacing).T_target_source
            for T0 in starts.reshape(-1, 4, 4)]
     return np.stack(out).reshape(starts.shape)

@@ -47,6 +47,9 @@ class Diagnostics:
     global_translation: np.ndarray | None = None  # [3]
     #: points of each cloud that ``fitness`` and ``inlier_rmse`` were measured on (``None``: ``points``)
     fit_points: tuple[int, int] | None = None
+    #: whether ICP refined the kept pose on every point (up to ``ICP_POINTS``) last: ``refine="icp"``,
+    #: or the default's finish where both inputs have more than ``FINISH_POINTS``
+    icp_on_every_point: bool = False
 
     @property
     def surface_fit(self) -> bool:
@@ -55,13 +58,13 @@ class Diagnostics:
         sampling's own residual sits near the threshold; calibrated on 4096-point samples of whole
         scans) — that is, both inputs have more points than that. The same clouds give the same answer
         whatever ``points`` is."""
-        return self.refine is Refine.ICP and min(self.fit_points or self.points) > defaults.SURFACE_FIT_POINTS
+        return self.icp_on_every_point and min(self.fit_points or self.points) > defaults.SURFACE_FIT_POINTS
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
         return {
             "model": self.model, "points": list(self.points), "votes": list(self.votes), "align": self.align.value,
-            "fit_points": list(self.fit_points or self.points),
+            "fit_points": list(self.fit_points or self.points), "icp_on_every_point": self.icp_on_every_point,
             "refine": self.refine.value, "hypothesis": self.hypothesis, "fit": self.fit, "searched": self.searched,
             "runner_up": None if self.runner_up is None else {"fit_ratio": self.runner_up.fit_ratio, "angle_deg": self.runner_up.angle_deg},
         }
@@ -180,4 +183,5 @@ class RegistrationResult:
             "reliable": self.reliable,
             "points": diag["points"],
             "fit_points": diag["fit_points"],
+            "icp_on_every_point": diag["icp_on_every_point"],
         }
