@@ -50,8 +50,10 @@ def _matches(f_source: np.ndarray, f_target: np.ndarray) -> np.ndarray:
     return np.unique(np.r_[np.c_[np.arange(len(f_source)), to_target], np.c_[to_source, np.arange(len(f_target))]], axis=0)
 
 
-#: Trial × match residuals computed at once (elements): 64 MB of doubles, whatever the matches.
-_BLOCK = 1 << 23
+#: Trial × match residuals computed at once (elements): 2 MB of doubles, so that the passes over a
+#: block stay in cache (4000 trials × 7259 matches of a 3DMatch pair on one thread: 0.62 s at 64 MB
+#: blocks, 0.10 s at these; the same counts).
+_BLOCK = 1 << 18
 #: Triples of matches drawn at once by :meth:`Matches.poses`.
 _DRAW_BLOCK = 1 << 16
 
