@@ -200,7 +200,8 @@ def _benchmark_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparse
         "the symmetric classes), virtual-views (two virtual depth scans of a ModelNet10 mesh 30-90 deg apart), scan-to-model "
         "(one scan against the whole surface), 7scenes-resample, 7scenes-partial (frame gaps 1, 10, 25, 45), 3dmatch (with "
         "registration recall; 1024 points of each fragment), 3dmatch-whole (the same pairs, whole fragments, against the field's "
-        "5 cm FPFH-RANSAC pipeline; slow, not part of all), "
+        "5 cm FPFH-RANSAC pipeline; slow, not part of all), 7scenes-whole (7scenes-partial's frame pairs whole, ~68k points each; "
+        "not part of all), "
         "ablation-neighbours (kNN vs ball vs kernel-weighted ball), speed, or all (every suite; writes docs/results.md with the plots). "
         "Pairs follow the paper's protocol: random axis, angle uniform up to each column's maximum, plus a random "
         "translation. Data: $EQUIVREG_DATA or ../shared/data.",
@@ -517,7 +518,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_benchmark(args: argparse.Namespace) -> int:
-    from .evaluate import SUITES, WHOLE_FRAGMENTS, format_quoted, format_speed, format_suite, plot_suite, run_speed, run_suite, write_json
+    from .evaluate import BY_NAME, SUITES, format_quoted, format_speed, format_suite, plot_suite, run_speed, run_suite, write_json
 
     if args.suite == "all" or args.plot:
         _need("matplotlib", "bench", "benchmark plots")
@@ -542,8 +543,8 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
 
     if args.suite == "all":
         return _benchmark_all(args, one, weights)
-    if args.suite not in (*SUITES, WHOLE_FRAGMENTS, "speed"):
-        raise InputError(f"unknown suite {args.suite!r}: choose from {', '.join((*SUITES, WHOLE_FRAGMENTS, 'speed', 'all'))}")
+    if args.suite not in (*SUITES, *BY_NAME, "speed"):
+        raise InputError(f"unknown suite {args.suite!r}: choose from {', '.join((*SUITES, *BY_NAME, 'speed', 'all'))}")
     res = one(args.suite)
     print(format_speed(res) if args.suite == "speed" else format_suite(res))
     quoted = format_quoted(args.suite)

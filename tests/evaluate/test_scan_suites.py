@@ -106,3 +106,12 @@ def test_7scenes_partial_reports_each_gap_apart(shared_data):
     table = format_suite(res)  # one set of tables per gap, in order, none overwriting another
     positions = [table.index(f"**7scenes-partial (gap-{g})**") for g in FRAME_GAPS]
     assert positions == sorted(positions)
+
+
+def test_7scenes_whole_gives_the_partial_suites_frame_pairs_whole(shared_data):
+    """``7scenes-whole``: the frame pairs of ``7scenes-partial`` with every (second-pixel) point; by name only."""
+    whole, label = make_cases("7scenes-whole", (180.0,), limit=1)
+    sampled, _ = make_cases("7scenes-partial", (180.0,), limit=1)
+    assert [c.pair.meta["frames"] for c in whole] == [c.pair.meta["frames"] for c in sampled]
+    assert min(len(c.pair.source) for c in whole) > 10 * 1024 and all(len(c.pair.source) == 1024 for c in sampled)
+    assert "7scenes-whole" in benchmark.BY_NAME and "7scenes-whole" not in benchmark.SUITES

@@ -27,7 +27,8 @@ equivreg's comes from its refinement, or is the centroids' offset unrefined). Su
   (:func:`~equivreg.data.perturb.fragment_pair`); scored also by 3DMatch's registration recall in the
   fragments' frames (:func:`~equivreg.evaluate.metrics.summarize_registration`), on 1024 points of
   each fragment; ``3dmatch-whole`` (run by name only): the same pairs whole, ~20k points each, with
-  the field's FPFH-RANSAC pipeline at 5 cm beside (``fpfh-ransac-5cm+icp``);
+  the field's FPFH-RANSAC pipeline at 5 cm beside (``fpfh-ransac-5cm+icp``); ``7scenes-whole`` (by
+  name only): ``7scenes-partial``'s frame pairs whole (every second pixel: ~68k points each);
 * ``ablation-neighbours``: kNN vs ball neighbourhoods (k = 20, the supplement's radius 0.2 in the
   unit cube) vs kernel-weighted balls (:data:`~equivreg.models.encoder.KERNEL_RADIUS`) with the same
   weights, on copies / noise / density at 180°.
@@ -58,7 +59,7 @@ from .metrics import (
     chamfer_right, flag_rates, modified_chamfer, rotation_errors, summarize, summarize_registration, transformation_rmse, translation_errors,
 )
 
-__all__ = ["Case", "SUITES", "WHOLE_FRAGMENTS", "ANGLES", "SYMMETRIC_CLASSES", "FRAME_GAPS", "data_root", "make_cases", "frame_gap_pairs", "fragment_error",
+__all__ = ["Case", "SUITES", "WHOLE_FRAGMENTS", "WHOLE_FRAMES", "BY_NAME", "ANGLES", "SYMMETRIC_CLASSES", "FRAME_GAPS", "data_root", "make_cases", "frame_gap_pairs", "fragment_error",
            "run_suite", "run_speed"]
 
 ANGLES = (0, 30, 60, 90, 120, 150, 180)
@@ -70,6 +71,11 @@ SUITES = (
 #: (~20k points each), as the field registers them, against the field's own FPFH-RANSAC pipeline.
 WHOLE_FRAGMENTS = "3dmatch-whole"
 WHOLE_FRAGMENT_METHODS = ("equivreg", "equivreg+icp", "fpfh-ransac+icp", "fpfh-ransac-5cm+icp")
+#: By name only too: the 7-Scenes frame pairs of ``7scenes-partial`` whole (every second pixel of each
+#: depth frame), as a depth camera gives them.
+WHOLE_FRAMES = "7scenes-whole"
+#: The suites run by name only, not by ``all``.
+BY_NAME = (WHOLE_FRAGMENTS, WHOLE_FRAMES)
 #: The suites of virtual scans of meshes (objects in the unit cube, not metres).
 VIRTUAL_SUITES = ("virtual-views", "scan-to-model")
 #: ``virtual-views``: the angle between a pair's two viewpoints, uniform in this range per pair (the
@@ -269,7 +275,7 @@ def _seven_scenes_cases(suite: str, angles: tuple[float, ...], limit: int | None
         notes.append(f"gap {gap}: {count} pairs" + (f" (earlier frames {seen[0]}..{seen[-1]}, of fine-tuning's)" if seen else ""))
         for i, j in chosen:
             for angle in angles:
-                pair = adjacent_frames_pair(seq, i, j, rng, max_angle_deg=float(angle), stride=2)
+                pair = adjacent_frames_pair(seq, i, j, rng, max_angle_deg=float(angle), stride=2, n=None if suite == WHOLE_FRAMES else 1024)
                 clean = _dense(pair.source, rng)
                 cases.append(Case(_shift(pair, rng), float(angle), None, clean, f"gap-{gap}", scan=True))
     label = (f"7-Scenes redkitchen seq-01, frame pairs (f, f + gap) with the later frame a test frame ({SEVEN_SCENES_TEST_FROM}.."
@@ -289,7 +295,7 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
         raise InputError(f"{suite}: asymmetric applies to the ModelNet suites only")
     if suite in VIRTUAL_SUITES:
         return _virtual_cases(suite, angles, limit, rng)
-    if suite in ("7scenes-resample", "7scenes-partial"):
+    if suite in ("7scenes-resample", "7scenes-partial", WHOLE_FRAMES):
         return _seven_scenes_cases(suite, angles, limit, rng)
     if suite in ("3dmatch", WHOLE_FRAGMENTS):
         from ..data.scans import ThreeDMatchScene
@@ -306,7 +312,7 @@ def make_cases(suite: str, angles: tuple[float, ...], *, limit: int | None = Non
                 pair = fragment_pair(scene, fp, rng, max_angle_deg=float(angle), condition=suite, n=None if suite == WHOLE_FRAGMENTS else 1024)
                 cases.append(Case(_shift(pair, rng), float(angle), scene.name, _dense(pair.source, rng), suite, scan=True))
         return cases, label
-    raise InputError(f"unknown suite {suite!r}: choose from {', '.join(SUITES)}, {WHOLE_FRAGMENTS} (or all, speed)")
+    raise InputError(f"unknown suite {suite!r}: choose from {', '.join(SUITES + BY_NAME)} (or all, speed)")
 
 
 def _chamfer(case: Case, R: np.ndarray, t: np.ndarray, target: np.ndarray) -> float:
