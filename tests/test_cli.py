@@ -66,6 +66,16 @@ def test_text_output_and_aligned_ply(tmp_path, capsys):
     assert "rotation R" in out and "fitness" in out and f"written to {out_ply}" in out
     aligned = read_points(out_ply)
     assert np.abs(aligned - (P @ R.T + t)).max() < 1e-5
+    assert "refine fast)" in out  # 300 points: no ICP on every point
+
+
+def test_text_output_says_when_the_default_finished_by_icp(tmp_path, capsys):
+    P = asymmetric_cloud(2000)
+    np.save(tmp_path / "s.npy", P)
+    np.save(tmp_path / "t.npy", rotated(P, seed=5)[0])
+    code, out, err = run(capsys, "register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--weights", "init:tiny")
+    assert code == 0, err
+    assert "refine fast, then ICP on every point)" in out
 
 
 def make_pairs_csv(tmp_path, clouds):

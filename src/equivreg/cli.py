@@ -313,7 +313,8 @@ def _print_text(res) -> None:  # noqa: ANN001
     print(f"fitness: {res.fitness:.3f} (source points within {res.inlier_threshold:.4g} of the target{on})   "
           f"inlier RMSE: {res.inlier_rmse:.4g}   time: {res.seconds:.3f} s")
     kind = "nearest-neighbour" if d.refine.value == "none" else "point-to-plane"
-    print(f"hypothesis kept: {d.hypothesis} ({d.align.value}, refine {d.refine.value})   fit (mean {kind} distance): {d.fit:.4g}")
+    finish = ", then ICP on every point" if d.icp_on_every_point and d.refine.value == "fast" else ""
+    print(f"hypothesis kept: {d.hypothesis} ({d.align.value}, refine {d.refine.value}{finish})   fit (mean {kind} distance): {d.fit:.4g}")
     if d.runner_up is not None:
         print(f"runner-up pose: {d.runner_up.angle_deg:.1f} deg away, fit ratio {d.runner_up.fit_ratio:.3f} (1 = fits as well)")
     print(f"reliable: {'yes' if res.reliable else 'NO (ambiguous, little overlap or a loose fit: look at it)'}")
