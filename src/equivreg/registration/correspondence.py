@@ -164,15 +164,19 @@ def descriptor_poses(source: np.ndarray, target: np.ndarray, *, normals: tuple[n
 
 class Proposal(NamedTuple):
     """What a proposer (``verify``'s ``propose``) returns: full poses ``[J, 4, 4]`` to polish and rank with
-    the other hypotheses, and optionally how many descriptor matches any poses ``[K, 4, 4]`` explain
-    (``[K]``), which then decides among the polished poses (:func:`~equivreg.registration.rank`)."""
+    the other hypotheses, optionally how many descriptor matches any poses ``[K, 4, 4]`` explain
+    (``[K]``), which then decides among the polished poses (:func:`~equivreg.registration.rank`), and
+    whether the poses start on the overlap (``capped``): their polish then drops matches beyond
+    ``MATCH_CAP`` from its first step, not only from ``CAP_AFTER`` (docs/tuning.md, ``CAP_AFTER``)."""
 
     poses: np.ndarray
     support: Callable[[np.ndarray], np.ndarray] | None = None
+    capped: bool = False
 
 
 def descriptor_proposal(source: np.ndarray, target: np.ndarray, *, normals: tuple[np.ndarray | None, np.ndarray | None] = (None, None),
                         seed: int = 0) -> Proposal:
-    """:func:`descriptor_poses` and the support of their matches, as a :class:`Proposal`."""
+    """:func:`descriptor_poses` and the support of their matches, as a :class:`Proposal` of poses on the
+    overlap (``capped``: matched on clouds denser than the scored ones, they are as close as their spacing)."""
     matches = descriptor_matches(source, target, normals=normals)
-    return Proposal(matches.poses(seed=seed), matches.support)
+    return Proposal(matches.poses(seed=seed), matches.support, capped=True)

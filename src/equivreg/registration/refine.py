@@ -57,9 +57,11 @@ def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, tar
 
 def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, target_normals: np.ndarray,
             translations: np.ndarray | None, steps: int, trim: float = defaults.TRIM,
-            spacing: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            spacing: float | None = None, capped: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`polish`, and ``[K]`` whether each pose was refined to the end (``False``: pruned after
-    ``PRUNE_AFTER`` steps, far worse than the best: it cannot win, and need not be scored)."""
+    ``PRUNE_AFTER`` steps, far worse than the best: it cannot win, and need not be scored).
+    ``capped`` ``[K]``: poses whose matches beyond ``MATCH_CAP`` are dropped from the first step on
+    (poses that start on the overlap, :class:`~equivreg.registration.Proposal`'s ``capped``)."""
     rotations = np.array(rotations, dtype=np.float64)  # [K, 3, 3], a copy: refined in place
     centre = target.mean(axis=0)
     tgt = target - centre  # [M, 3], centred: the linearisation's origin
@@ -72,16 +74,18 @@ def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ta
     n = len(source)
     keep = max(1, int(trim * n))
     active = np.arange(len(rotations))  # the poses still refined
+    capped = np.zeros(len(rotations), dtype=bool) if capped is None else np.asarray(capped, dtype=bool)
     for i in range(steps):
         rot, k = rotations[active], len(active)
         moved = np.einsum("kij,nj->kni", rot, source) + shift[active, None]  # [k, N, 3]
         dist, idx = tree.query(moved.reshape(-1, 3))
         dist, idx = dist.reshape(k, n), idx.reshape(k, n)
         near = dist <= np.partition(dist, keep - 1, axis=1)[:, keep - 1 : keep]  # [k, N] the trimmed matches
-        if i >= defaults.CAP_AFTER:  # close to a fit: matches beyond the cap are parts the other cloud lacks
-            near &= dist <= cap
+        # close to a fit: matches beyond the cap are parts the other cloud lacks
+        near &= (dist <= cap) | ~(capped[active] | (i >= defaults.CAP_AFTER))[:, None]
         if i == defaults.PRUNE_AFTER and k > 1:  # poses already far worse than the best are left where they are
-            fit = (dist * near).sum(axis=1) / near.sum(axis=1)
+            count = near.sum(axis=1)  # a capped pose may have no match left: it fits worst
+            fit = np.divide((dist * near).sum(axis=1), count, out=np.full(k, np.inf), where=count > 0)
             good = fit <= defaults.PRUNE_RATIO * fit.min()
             active, rot, moved, dist, idx, near, k = active[good], rot[good], moved[good], dist[good], idx[good], near[good], int(good.sum())
         normal = target_normals[idx]  # [k, N, 3]

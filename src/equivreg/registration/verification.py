@@ -94,9 +94,10 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         found = propose(src, tgt, scored_normals) if propose is not None else Proposal(np.zeros((0, 4, 4)))
         proposed, support = len(found.poses), found.support
         extra = np.concatenate([aligned(turns), np.asarray(found.poses, dtype=np.float64).reshape(-1, 4, 4)])
+        capped = np.r_[np.zeros(len(turns), dtype=bool), np.full(proposed, found.capped)]
         if len(extra):
             R2, t2, refined2 = _polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1],
-                                       steps=steps, spacing=spacing)
+                                       steps=steps, spacing=spacing, capped=capped)
             starts, R, t, refined = np.r_[starts, extra], np.r_[R, R2], np.r_[t, t2], np.r_[refined, refined2]
             ranked = ranking(R, t, refined)
     origin = np.arange(len(R))
