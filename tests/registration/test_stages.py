@@ -112,9 +112,9 @@ def test_search_is_equivariant_and_keeps_the_best_fit():
     assert not register(src, tgt, model="init:tiny").diagnostics.searched  # the default's fit is good: no search
 
 
-def _terrain_crops(seed: int):
-    """Two overlapping crops (60 % of each) of one bumpy surface, independently sampled; the
-    target turned by a rotation at up to 180°."""
+def _terrain_crops(seed: int, source_below: float = 0.4, target_above: float = -0.4):
+    """Two overlapping crops (by default 60 % of each: ``x < source_below`` and ``x > target_above``) of
+    one bumpy surface, independently sampled; the target turned by a rotation at up to 180°."""
     bumps, heights = np.random.default_rng(99).uniform(-1, 1, (12, 2)), np.random.default_rng(98).uniform(0.1, 0.4, 12)
 
     def sample(rng):
@@ -124,7 +124,7 @@ def _terrain_crops(seed: int):
 
     R = _rotation(seed)
     S, T = sample(np.random.default_rng(2 * seed + 10)), sample(np.random.default_rng(2 * seed + 11))
-    return S[S[:, 0] < 0.4], T[T[:, 0] > -0.4] @ R.T + 0.3, R
+    return S[S[:, 0] < source_below], T[T[:, 0] > target_above] @ R.T + 0.3, R
 
 
 def test_a_poor_fit_widens_to_descriptor_poses_that_find_a_partial_overlap(monkeypatch):
@@ -436,6 +436,20 @@ def test_polish_keeps_the_truth_of_partial_crops(monkeypatch):
     monkeypatch.setattr(defaults, "CAP_AFTER", 10**6)
     drifted = polish(src, tgt, R[None], translations=np.full((1, 3), 0.3), target_normals=normals)[0][0]
     assert _err(kept, R) < 0.5 < 2.0 < _err(drifted, R)
+
+
+def test_capped_poses_keep_the_truth_of_a_small_overlap():
+    """Crops overlapping by 10-13 % of each: the two uncapped first steps pull the true pose 11-17° off,
+    beyond recovery; a pose marked ``capped`` (a dense descriptor pose: on the overlap) keeps it."""
+    from equivreg.registration.refine import _polish
+
+    for seed in (5, 6):
+        src, tgt, R = _terrain_crops(seed, source_below=0.0, target_above=-0.2)
+        normals = estimate_normals(tgt)
+        both = np.stack([R, R])
+        Rk, _, refined = _polish(src, tgt, both, translations=np.full((2, 3), 0.3), target_normals=normals, steps=5,
+                                 capped=np.array([False, True]))
+        assert _err(Rk[1], R) < 0.5 < 5.0 < _err(Rk[0], R) and refined[1]
 
 
 def test_descriptor_poses_find_a_partial_overlap_and_rotate_with_the_clouds():
