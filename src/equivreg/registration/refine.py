@@ -137,7 +137,7 @@ def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, 
         small_gicp.estimate_normals(tgt_cloud, tree, num_neighbors=defaults.ICP_NORMAL_NEIGHBOURS, num_threads=threads)
     starts = np.eye(4) if init is None else np.asarray(init, dtype=np.float64)
     # the alignment on one thread: on more its sums are reduced in a varying order, and the same call
-    # gave poses differing in the last bits (from a polished pose it takes a few iterations: ms)
+    # gave poses differing in the last bits (two threads gained nothing measurable in register's batches)
     out = [small_gicp.align(tgt_cloud, src_cloud, tree, init_T_target_source=T0, registration_type=kinds[method],
                             max_correspondence_distance=thr, num_threads=1, max_iterations=max_iterations,
                             translation_epsilon=defaults.ICP_TRANSLATION_EPS * spacing).T_target_source

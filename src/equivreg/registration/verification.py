@@ -37,7 +37,8 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     hypothesis missed, as on a partial scan); :attr:`Verified.widened` says whether they were, and
     :attr:`Verified.hypothesis` counts them after ``rotations`` (``widen``, then the proposals). A
     :class:`~equivreg.registration.Proposal` with a ``support`` then lets only the best-supported
-    polished (and refined) poses compete on fit (:func:`~equivreg.registration.rank`).
+    polished (and refined) poses compete on fit (:func:`~equivreg.registration.rank`); one marked
+    ``capped`` has its poses polished within ``MATCH_CAP`` from the first step (they start on the overlap).
     ``refine`` (with ``steps > 0``; e.g. ICP on the whole clouds) refines the kept and the next best
     distinct polished poses (``ICP_POSES`` in all) further, and the best of those is kept — its
     runner-up judged among them too (on a 3DMatch pair the polished pose fitted
