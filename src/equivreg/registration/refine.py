@@ -81,8 +81,9 @@ def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ta
         dist, idx = tree.query(moved.reshape(-1, 3))
         dist, idx = dist.reshape(k, n), idx.reshape(k, n)
         near = dist <= np.partition(dist, keep - 1, axis=1)[:, keep - 1 : keep]  # [k, N] the trimmed matches
-        # close to a fit: matches beyond the cap are parts the other cloud lacks
-        near &= (dist <= cap) | ~(capped[active] | (i >= defaults.CAP_AFTER))[:, None]
+        capping = capped[active] | (i >= defaults.CAP_AFTER)  # close to a fit: matches beyond the cap are parts the other cloud lacks
+        if capping.any():
+            near &= (dist <= cap) | ~capping[:, None]
         if i == defaults.PRUNE_AFTER and k > 1:  # poses already far worse than the best are left where they are
             count = near.sum(axis=1)  # a capped pose may have no match left: it fits worst
             fit = np.divide((dist * near).sum(axis=1), count, out=np.full(k, np.inf), where=count > 0)
