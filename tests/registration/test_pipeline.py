@@ -77,6 +77,26 @@ def test_fit_of_a_dense_pair_is_measured_on_its_dense_samples():
     assert small.inlier_threshold == pytest.approx(defaults.INLIER_THRESHOLD * point_spacing(Q[:500]))
 
 
+def test_a_dense_inputs_scored_sample_is_the_start_of_its_descriptor_sample():
+    """An input of more than DESCRIPTOR_POINTS is farthest-point sampled once: its scored points are the
+    first of its descriptor sample — where both pick from every point, plain FPS of that count."""
+    from equivreg.cloud import farthest_point_sample
+    from equivreg.registration import RegistrationOptions, defaults
+    from equivreg.registration.encode import described_on, sample
+    from equivreg.registration.inputs import Cloud
+    from equivreg.registration.options import Sampling
+
+    for size in (6000, 2 * defaults.DESCRIPTOR_POOL + 1000):  # every point / every second one pooled
+        P = asymmetric_cloud(size, seed=5)
+        got = sample([Cloud(P)], [(0, 0)], [("s", "t")], RegistrationOptions(points=1024), np.random.default_rng(0))
+        dense = described_on(Cloud(P), Sampling.FPS, 0).points
+        assert np.array_equal(got.described[0].points, dense) and len(dense) == defaults.DESCRIPTOR_POINTS
+        assert np.array_equal(got.verified_on[0].points, dense[:1024])
+        assert np.array_equal(dense[:1024], farthest_point_sample(P, 1024)) == (size < 2 * defaults.DESCRIPTOR_POOL)
+    few = sample([Cloud(P[:3000])], [(0, 0)], [("s", "t")], RegistrationOptions(points=1024), np.random.default_rng(0))
+    assert few.described == {} and np.array_equal(few.verified_on[0].points, farthest_point_sample(P[:3000], 1024))
+
+
 def test_result_object():
     P = asymmetric_cloud(400)
     Q, R, t = rotated_copy(P, 120, seed=3)

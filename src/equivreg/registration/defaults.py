@@ -20,7 +20,8 @@ __all__ = [
 #: Points per cloud given to the encoder (the paper's 1024).
 POINTS = 1024
 #: Farthest-point sampling picks from about this many points of a cloud (every ⌊N / FPS_POOL⌋-th):
-#: its cost is N x points (at 1M points it took 9.1 of register's 9.6 s; 0.3 s from 32k).
+#: its cost is N x points (at 1M points it took 9.1 of register's 9.6 s; 0.3 s from 32k). Inputs of
+#: more than DESCRIPTOR_POINTS take their scored sample from their descriptor sample's instead.
 FPS_POOL = 32_768
 #: Clouds per forward pass (on CPU larger batches bring no speed, only memory).
 BATCH_SIZE = 8

@@ -1,7 +1,9 @@
 """The encoding stage: each distinct (input, point count) sampled and encoded once, in batches.
 
 Registering many scans against one model cloud costs one encoding of it. A cloud's feature is the
-mean of its votes' features (the ``sampling`` subset plus ``votes − 1`` random ones).
+mean of its votes' features (the ``sampling`` subset plus ``votes − 1`` random ones). An input of
+more than ``DESCRIPTOR_POINTS`` is farthest-point sampled once: its scored sample is the first points
+of its descriptor sample (farthest-point sampling is greedy, so a prefix of it is a sample itself).
 """
 
 from __future__ import annotations
@@ -35,6 +37,8 @@ class Sampled:
     #: per input: the points verification scores it on (up to ``points``, not cut to the pair's count),
     #: with their normals where the input had them
     verified_on: dict[int, Cloud]
+    #: per input farthest-point sampled from its descriptor sample (:func:`described_on`): that sample
+    described: dict[int, Cloud]
 
 
 def _sample(cloud: Cloud, n: int | None, sampling: Sampling, rng: np.random.Generator, pool_size: int | None = None) -> Cloud:
@@ -61,6 +65,20 @@ def sample(inputs: list[Cloud], pair_inputs: list[tuple[int, int]], labels: list
            options: RegistrationOptions, rng: np.random.Generator) -> Sampled:
     """Subsample every input of every pair (``match_points``: both clouds of a pair to one count)."""
     points = options.points
+    described: dict[int, Cloud] = {}
+
+    def first_sample(inp: int, count: int | None) -> Cloud:
+        """The ``sampling`` subset of ``count`` points of input ``inp``: by FPS of a dense input, the first
+        ``count`` of its descriptor sample (the same points where both pick from every point: up to
+        twice ``DESCRIPTOR_POOL``)."""
+        cloud = inputs[inp]
+        if count is None or options.sampling is not Sampling.FPS or not count <= defaults.DESCRIPTOR_POINTS < len(cloud.points):
+            return _sample(cloud, count, options.sampling, rng)
+        if inp not in described:
+            described[inp] = described_on(cloud, options.sampling, options.seed)
+        dense = described[inp]
+        return Cloud(dense.points[:count], None if dense.normals is None else dense.normals[:count])
+
     clouds: list[list[np.ndarray]] = []
     firsts: list[Cloud] = []  # per slot: the first subsample, unnormalised
     slot_input: list[int] = []
@@ -80,7 +98,7 @@ def sample(inputs: list[Cloud], pair_inputs: list[tuple[int, int]], labels: list
             if (inp, count) not in slots:
                 slots[(inp, count)] = len(clouds)
                 slot_input.append(inp)
-                first = _sample(inputs[inp], count, options.sampling, rng)
+                first = first_sample(inp, count)
                 subsets = [first.points]
                 if count is not None:
                     subsets += [inputs[inp].points[random_indices(size, count, rng)] for _ in range(options.votes - 1)]
@@ -93,8 +111,8 @@ def sample(inputs: list[Cloud], pair_inputs: list[tuple[int, int]], labels: list
         size = len(inputs[inp].points)
         count = points if points is not None and size > points else None
         known = slots.get((inp, count))
-        verified_on[inp] = firsts[known] if known is not None else _sample(inputs[inp], count, options.sampling, rng)
-    return Sampled(clouds, slot_input, pair_slots, verified_on)
+        verified_on[inp] = firsts[known] if known is not None else first_sample(inp, count)
+    return Sampled(clouds, slot_input, pair_slots, verified_on, described)
 
 
 def encode(model: EquivRegModel, clouds: list[list[np.ndarray]], options: RegistrationOptions, dtype: torch.dtype,

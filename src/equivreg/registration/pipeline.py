@@ -67,7 +67,8 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
         scored = sampled.verified_on[i]
         if len(scored.points) >= min(len(inputs[i].points), defaults.DESCRIPTOR_POINTS):
             return scored
-        return described_on(inputs[i], options.sampling, options.seed)
+        known = sampled.described.get(i)
+        return known if known is not None else described_on(inputs[i], options.sampling, options.seed)
 
     def choose(i: int) -> _Chosen:
         """Pair ``i``'s global hypotheses, their verification, the estimate and its fit."""
