@@ -16,7 +16,7 @@ import torch
 from equivreg.errors import CheckpointError, InputError
 from equivreg.models import DecoderConfig, EncoderConfig, EquivRegModel, load_checkpoint, load_model
 from equivreg.nn import assert_equivariant
-from equivreg.train import load_config, occupancy_loss, registration_loss, train
+from equivreg.train import load_config, occupancy_loss, registration_loss, train, turn_loss
 from equivreg.train.config import CONFIG_DIR
 
 F64 = torch.float64
@@ -88,6 +88,36 @@ def test_registration_loss_gradients_stay_finite_for_close_singular_values():
     loss.backward()
     assert torch.isfinite(q_s.grad).all() and float(loss.detach()) < 1e-12
     assert alignment.singular_values.shape == (3, 3)
+
+
+def test_turn_loss_rewards_features_that_tell_the_turns_about_the_axes_from_the_truth():
+    """Features that turn with the cloud but are blind to its near-symmetries (every vector along one
+    principal axis: a half turn about it leaves them) score worse than features off the axes; the loss is
+    invariant to the frame the pair is given in."""
+    from equivreg.geometry import random_rotation
+
+    g = torch.Generator().manual_seed(0)
+    P = torch.randn(4, 200, 3, generator=g, dtype=F64) * torch.tensor([3.0, 2.0, 1.0], dtype=F64)  # axes: x, y, z
+    R = random_rotation(4, 180.0, generator=g).to(F64)
+    blind = torch.randn(4, 8, 1, generator=g, dtype=F64) * torch.tensor([1.0, 0.0, 0.0], dtype=F64)  # along x only
+    seeing = torch.randn(4, 8, 3, generator=g, dtype=F64)
+    loss = {name: turn_loss(q, q @ R.transpose(1, 2), R, P) for name, q in (("blind", blind), ("seeing", seeing))}
+    assert loss["seeing"] < 0.05 < loss["blind"]
+    T = random_rotation(4, 180.0, generator=g).to(F64)  # the same pair, turned as a whole
+    turned = turn_loss(seeing @ T.transpose(1, 2), seeing @ R.transpose(1, 2) @ T.transpose(1, 2), T @ R @ T.transpose(1, 2),
+                       P @ T.transpose(1, 2))
+    assert torch.allclose(turned, loss["seeing"], rtol=1e-9)
+    q = seeing.clone().requires_grad_()
+    turn_loss(q, seeing @ R.transpose(1, 2) + 0.3, R, P).backward()
+    assert torch.isfinite(q.grad).all() and q.grad.abs().sum() > 0
+
+
+def test_a_stage_with_the_turn_term_logs_it(tmp_path):
+    cfg = load_config(tiny_config(tmp_path, steps=(0, 3), extra="turn_weight = 0.5\n"))
+    train(cfg, progress=False)
+    with open(tmp_path / "run" / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 and all(float(r["turn_loss"]) > 0 for r in rows)
 
 
 def test_shipped_configs_load_and_bad_configs_are_refused(tmp_path):

@@ -153,6 +153,10 @@ class StageConfig:
         conditioning_weight: weight of :func:`~equivreg.train.conditioning_loss` on both clouds'
             features (stages 2, 3): pushes ``s3 / s1`` of ``Q`` up to ``conditioning_target``.
         conditioning_target: the singular-value ratio above which the conditioning term is zero.
+        turn_weight: weight of :func:`~equivreg.train.turn_loss` (stages 2, 3): the truth's feature
+            residual the smallest among the source's quarter and half turns about its principal axes
+            (what the features must tell apart to judge poses that fit alike).
+        turn_temperature: the residual scale of that softmax.
         match_points: stages 2, 3: both clouds of a pair get the same (random) count, as ``register``
             samples them by default (``match_points``); ``false`` draws each cloud's count on its own,
             so that pairs also differ in density.
@@ -177,6 +181,8 @@ class StageConfig:
     consistency_weight: float = _setting(0.0, 0)
     conditioning_weight: float = _setting(0.0, 0)
     conditioning_target: float = _setting(0.25, 0, 1, open_lo=True)
+    turn_weight: float = _setting(0.0, 0)
+    turn_temperature: float = _setting(0.1, 0, open_lo=True)
     match_points: bool = False
     fps: bool = False
     crop: float = _setting(1.0, 0.3, 1.0)  # below 0.3 a crop of 400 points is a sliver: nothing to register

@@ -9,7 +9,7 @@ import torch.nn.functional as F
 
 from ..geometry import Alignment, chordal_distance, kabsch
 
-__all__ = ["occupancy_loss", "registration_loss", "consistency_loss", "conditioning_loss", "occupancy_iou"]
+__all__ = ["occupancy_loss", "registration_loss", "consistency_loss", "turn_loss", "conditioning_loss", "occupancy_iou"]
 
 
 def occupancy_loss(logits: torch.Tensor, occupancy: torch.Tensor, balanced: bool = False) -> torch.Tensor:
@@ -67,6 +67,51 @@ def consistency_loss(q_source: torch.Tensor, q_target: torch.Tensor, rotation: t
     diff = q_t - q_s @ rotation.to(torch.float64).transpose(-1, -2)  # [B, C, 3]
     scale = 0.5 * (q_s.square().sum(dim=(-1, -2)) + q_t.square().sum(dim=(-1, -2)))
     return (diff.square().sum(dim=(-1, -2)) / scale.clamp_min(1e-300)).mean()
+
+
+def _residuals(q_s: torch.Tensor, q_t: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
+    """``‖Q_t − Q_s Rᵀ‖²_F / ½(‖Q_s‖²_F + ‖Q_t‖²_F)`` ``[B, K]`` of features ``[B, C, 3]`` (float64) under
+    rotations ``[B, K, 3, 3]``."""
+    diff = q_t[:, None] - q_s[:, None] @ rotations.transpose(-1, -2)  # [B, K, C, 3]
+    scale = 0.5 * (q_s.square().sum(dim=(-1, -2)) + q_t.square().sum(dim=(-1, -2)))
+    return diff.square().sum(dim=(-1, -2)) / scale.clamp_min(1e-300)[:, None]
+
+
+def _turns_about_axes(points: torch.Tensor) -> torch.Tensor:
+    """The quarter, half and three-quarter turns ``[B, 9, 3, 3]`` about each principal axis of clouds
+    ``[B, N, 3]`` (float64, no gradient): the near-symmetries of boxes, tables and cabinets."""
+    centred = points.detach().to(torch.float64) - points.detach().to(torch.float64).mean(dim=1, keepdim=True)
+    axes = torch.linalg.eigh(centred.transpose(1, 2) @ centred).eigenvectors.transpose(1, 2)  # [B, 3, 3]: rows
+    a = axes[:, :, None, :].expand(-1, -1, 3, -1).reshape(-1, 9, 3)  # [B, 9, 3]: each axis, thrice
+    angle = torch.tensor([0.5, 1.0, 1.5], dtype=torch.float64).repeat(3) * math.pi  # [9]
+    cross = torch.zeros(*a.shape, 3, dtype=torch.float64)  # [a]_x
+    cross[..., 0, 1], cross[..., 0, 2], cross[..., 1, 2] = -a[..., 2], a[..., 1], -a[..., 0]
+    cross = cross - cross.transpose(-1, -2)
+    outer = a[..., :, None] * a[..., None, :]
+    eye = torch.eye(3, dtype=torch.float64)
+    return outer + torch.cos(angle)[:, None, None] * (eye - outer) + torch.sin(angle)[:, None, None] * cross  # Rodrigues
+
+
+def turn_loss(q_source: torch.Tensor, q_target: torch.Tensor, rotation: torch.Tensor, source_points: torch.Tensor,
+              temperature: float = 0.1) -> torch.Tensor:
+    """How far the true pose is from standing out among the source's turns about its own principal axes:
+    the cross-entropy of ``softmax(−r / temperature)`` over ``R_gt`` and the nine ``R_gt F`` (``F`` a quarter,
+    half or three-quarter turn about an axis of ``source_points`` ``[B, N, 3]``), the truth as the class,
+    ``r`` the :func:`consistency_loss` residual of features ``[B, C, 3]`` (mean over the batch).
+
+    Those turns are what the fit cannot tell from the truth on near-symmetric shapes and partial views
+    (docs/benchmarks.md, "Partial objects: what a fit can tell"); where the features are to judge
+    between such poses, the truth's residual must be the smallest among them, not merely small.
+
+    >>> P = torch.randn(2, 64, 3, dtype=torch.float64) * torch.tensor([3.0, 2.0, 1.0], dtype=torch.float64)
+    >>> q = torch.randn(2, 8, 3, dtype=torch.float64); eye = torch.eye(3, dtype=torch.float64).expand(2, 3, 3)
+    >>> bool(turn_loss(q, q, eye, P) < turn_loss(q, q, eye, P, temperature=10.0))  # sharper where the truth fits
+    True
+    """
+    q_s, q_t, R = q_source.to(torch.float64), q_target.to(torch.float64), rotation.to(torch.float64)
+    candidates = torch.cat([R[:, None], R[:, None] @ _turns_about_axes(source_points)], dim=1)  # [B, 10, 3, 3]
+    logits = -_residuals(q_s, q_t, candidates) / temperature
+    return F.cross_entropy(logits, torch.zeros(len(logits), dtype=torch.long, device=logits.device))
 
 
 def conditioning_loss(q: torch.Tensor, target: float = 0.25) -> torch.Tensor:

@@ -38,12 +38,12 @@ from ..geometry import rotation_error_deg
 from ..models import DECODER_PRESETS, ENCODER_PRESETS, EquivRegModel, save_checkpoint
 from ..models.model import check_finite_weights, load_weights
 from .config import DataConfig, StageConfig, TrainConfig
-from .losses import conditioning_loss, consistency_loss, occupancy_iou, occupancy_loss, registration_loss
+from .losses import conditioning_loss, consistency_loss, occupancy_iou, occupancy_loss, registration_loss, turn_loss
 
 __all__ = ["Trainer", "train"]
 
 METRIC_FIELDS = [
-    "step", "stage", "loss", "occupancy_loss", "registration_loss", "consistency_loss", "conditioning_loss", "rotation_error_deg", "sv2_over_sv1", "sv3_over_sv1",
+    "step", "stage", "loss", "occupancy_loss", "registration_loss", "consistency_loss", "conditioning_loss", "turn_loss", "rotation_error_deg", "sv2_over_sv1", "sv3_over_sv1",
     "lr", "seconds_per_step", "val_iou", "val_rotation_error_deg",
 ]
 
@@ -101,6 +101,9 @@ class _Step(nn.Module):
         if stage.consistency_weight > 0:
             out["consistency_loss"] = consistency_loss(q_s, q_t, batch["rotation"])
             loss = loss + stage.consistency_weight * out["consistency_loss"]
+        if stage.turn_weight > 0:
+            out["turn_loss"] = turn_loss(q_s, q_t, batch["rotation"], batch["source_points"], stage.turn_temperature)
+            loss = loss + stage.turn_weight * out["turn_loss"]
         if stage.conditioning_weight > 0:
             cond = 0.5 * (conditioning_loss(q_s, stage.conditioning_target) + conditioning_loss(q_t, stage.conditioning_target))
             out["conditioning_loss"] = cond
