@@ -119,7 +119,7 @@ def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparser
         f"distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least {defaults.DISTINCT_DEG:g} deg "
         "away, or null when no other pose came close enough to be refined to the end: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (the runner-up fits "
         "nearly as well: a warning goes to stderr), reliable (not ambiguous, enough fitness, a tight inlier RMSE: "
-        "equivreg.registration.defaults; else a warning), fit_points (points of each cloud fitness and inlier_rmse were measured on), icp_on_every_point (whether ICP refined the kept pose on every point, up to 50k: --refine icp, or the default where both inputs have more than --points' default 1024), searched (whether more than the first hypotheses were compared: a poor fit's descriptor poses, or --align search).\n"
+        "equivreg.registration.defaults; else a warning), fit_points (points of each cloud fitness and inlier_rmse were measured on), icp_on_every_point (whether ICP refined the kept pose on every point, up to 12k: --refine icp, or the default where both inputs have more than --points' default 1024), searched (whether more than the first hypotheses were compared: a poor fit's descriptor poses, or --align search).\n"
         "--pairs CSV: header 'source,target'; relative paths are taken from the CSV's folder; "
         "each pair's line prints as soon as its batch is done, in input order (JSON adds the CSV line number as 'line'); "
         "a row that cannot be registered prints {line, source, target, error} instead and the others go on; the exit "

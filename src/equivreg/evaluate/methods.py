@@ -23,7 +23,7 @@ Parameters of the classical methods (but ``fpfh-ransac-5cm+icp``) are set once f
                     steps on up to 1024 points of each cloud, the best fit kept (and the
                     FPFH-RANSAC poses too where that fit is poor)
 ``equivreg+icp``    ``register(refine="icp")``: ``equivreg``'s 4 best distinct polished poses refined
-                    by point-to-plane ICP (small_gicp) on every point, up to 50k (threshold 3 d̄), the best kept
+                    by point-to-plane ICP (small_gicp) on every point, up to 12k (threshold 3 d̄), the best kept
 ``equivreg(verify)`` the same hypotheses unrefined, the best point-distance fit kept (closed form)
 ``equivreg(search)`` ``register(align="search")``: ``equivreg`` with 128 more hypotheses spread over
                     all rotations (polished the same way)

@@ -113,8 +113,9 @@ ICP_NORMAL_NEIGHBOURS = 20
 #: ``refine="icp"`` its best) where both inputs have more points than this (the default ``POINTS``:
 #: the polish saw a sample of them; whole 3DMatch fragments: registration recall 0.80 → 0.86).
 FINISH_POINTS = POINTS
-#: ICP runs on at most this many points of each cloud (every ⌈N / ICP_POINTS⌉-th), ...
-ICP_POINTS = 50_000
+#: ICP runs on at most this many points of each cloud (every ⌈N / ICP_POINTS⌉-th; 50,000 until
+#: 2026-12-17: whole 3DMatch pairs 13 % faster at the same registration recall, docs/tuning.md), ...
+ICP_POINTS = 12_000
 #: ... until a step moves less than this many target point spacings (small_gicp's stopping rule is in
 #: absolute units; its default 1e-3 is 0.08 d̄ on 3DMatch fragments and 0.03 d̄ on ModelNet shapes).
 ICP_TRANSLATION_EPS = 0.03
