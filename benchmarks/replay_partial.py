@@ -11,7 +11,8 @@ flags wrong picks. Distances are in target point spacings.
 
 The learned features as the judge (``--weights``, trained against untrained): a pose ``R`` is scored by
 how far the target's feature is from the source's turned by it, ``‖Q_t − Q_s Rᵀ‖² / ½(‖Q_s‖² + ‖Q_t‖²)``
-(the training's consistency term), alone or among the poses that fit within ``FIT_TOLERANCE`` of the best.
+(the training's consistency term), alone or among the poses that fit within ``--tolerances`` of the best
+(``FIT_TOLERANCE``). A judge is worth its keep where it beats the fit at some tolerance, trained against untrained.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ CRITERIA = {
 }
 
 
-#: Poses fitting within this factor of the best one are ranked by the features' residual.
+#: Poses fitting within this factor of the best one are ranked by the features' residual (``--tolerances``).
 FIT_TOLERANCE = 1.1
 
 
@@ -90,6 +91,7 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=40)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--weights", default="tiny,init:tiny", help="comma-separated weights whose features judge too ('' for none)")
+    ap.add_argument("--tolerances", default=str(FIT_TOLERANCE), help="comma-separated fit factors within which the features judge")
     a = ap.parse_args()
     defaults.PRUNE_AFTER = defaults.POLISH_STEPS  # never pruned: every criterion sees every pose polished
     cases, label = make_cases(a.suite, (180.0,), limit=a.limit, seed=a.seed, asymmetric=a.asymmetric)
@@ -102,10 +104,13 @@ def main() -> None:
         print(f"| {name} | {np.mean(np.array(picked) < 5):.2f} | {np.median(picked):.1f} |")
     verify_score = next(iter(CRITERIA.values()))
     fits = [np.array([verify_score(d) for d in ds]) for _, _, ds in pairs]  # per pair, per pose
+    for tol in map(float, a.tolerances.split(",")):  # the ceiling of any judge among those poses
+        best = [e[s <= tol * s.min()].min() for (_, e, _), s in zip(pairs, fits)]
+        print(f"| a perfect judge among poses fitting within {tol}× the best | {np.mean(np.array(best) < 5):.2f} | {np.median(best):.1f} |")
     for weights in filter(None, a.weights.split(",")):
         model = load_model(weights).double().eval()
         residuals = [feature_residuals(model, case, R) for case, (R, _, _) in zip(cases, pairs)]
-        for tol in (None, FIT_TOLERANCE):
+        for tol in (None, *map(float, a.tolerances.split(","))):
             picked = []
             for (_, e, _), s, res in zip(pairs, fits, residuals):
                 picked.append(e[int(np.argmin(np.where(s > (tol or np.inf) * s.min(), np.inf, res)))])
