@@ -100,12 +100,15 @@ class Matches:
         ``RANSAC_DRAWS`` draws: a rigid pose keeps every length, so the others cannot be right. (A
         repeated match makes a degenerate triple, which nothing supports.)"""
         rng, kept, found = np.random.default_rng(seed), [], 0
-        source, target = self.source.numpy(), self.target.numpy()
+        both = torch.cat([self.source, self.target], dim=1).numpy()  # [C, 6]: one gather a side for both clouds
         for start in range(0, defaults.RANSAC_DRAWS, _DRAW_BLOCK):
-            picks = rng.integers(0, len(source), size=(min(_DRAW_BLOCK, defaults.RANSAC_DRAWS - start), 3))
+            picks = rng.integers(0, len(both), size=(min(_DRAW_BLOCK, defaults.RANSAC_DRAWS - start), 3))
             for i, j in ((0, 1), (1, 2), (2, 0)):  # side by side, on the draws that passed the sides before
-                sides = [np.einsum("ij,ij->i", d, d) for d in (x[picks[:, i]] - x[picks[:, j]] for x in (source, target))]
-                picks = picks[np.minimum(*sides) >= defaults.EDGE_SIMILARITY**2 * np.maximum(*sides)]
+                d = np.take(both, picks[:, i], axis=0)
+                d -= np.take(both, picks[:, j], axis=0)
+                d *= d
+                s, t = d[:, 0] + d[:, 1] + d[:, 2], d[:, 3] + d[:, 4] + d[:, 5]  # the squared side in each cloud
+                picks = picks[np.minimum(s, t) >= defaults.EDGE_SIMILARITY**2 * np.maximum(s, t)]
             kept.append(torch.from_numpy(picks[: trials - found]))
             found += len(kept[-1])
             if found == trials:
