@@ -37,7 +37,7 @@ class Sampled:
     #: per input: the points verification scores it on (up to ``points``, not cut to the pair's count),
     #: with their normals where the input had them
     verified_on: dict[int, Cloud]
-    #: per input farthest-point sampled from its descriptor sample (:func:`described_on`): that sample
+    #: per input whose scored sample was cut from its descriptor sample (:func:`described_on`): that sample
     described: dict[int, Cloud]
 
 
