@@ -7,7 +7,7 @@ import math
 import torch
 import torch.nn.functional as F
 
-from ..geometry import Alignment, chordal_distance, kabsch
+from ..geometry import Alignment, axis_angle_to_matrix, chordal_distance, kabsch
 
 __all__ = ["occupancy_loss", "registration_loss", "consistency_loss", "turn_loss", "conditioning_loss", "occupancy_iou"]
 
@@ -49,6 +49,14 @@ def registration_loss(q_source: torch.Tensor, q_target: torch.Tensor, rotation: 
     return chordal_distance(alignment.rotation, rotation.to(alignment.rotation.dtype)).mean(), alignment
 
 
+def _residuals(q_s: torch.Tensor, q_t: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
+    """``‖Q_t − Q_s Rᵀ‖²_F / ½(‖Q_s‖²_F + ‖Q_t‖²_F)`` ``[B, K]`` of features ``[B, C, 3]`` (float64) under
+    rotations ``[B, K, 3, 3]``."""
+    diff = q_t[:, None] - q_s[:, None] @ rotations.transpose(-1, -2)  # [B, K, C, 3]
+    scale = 0.5 * (q_s.square().sum(dim=(-1, -2)) + q_t.square().sum(dim=(-1, -2)))
+    return diff.square().sum(dim=(-1, -2)) / scale.clamp_min(1e-300)[:, None]
+
+
 def consistency_loss(q_source: torch.Tensor, q_target: torch.Tensor, rotation: torch.Tensor) -> torch.Tensor:
     """How far two clouds' features ``[B, C, 3]`` are from rotating into each other:
     ``‖Q_t − Q_s R_gtᵀ‖²_F / ½(‖Q_s‖²_F + ‖Q_t‖²_F)`` (mean over the batch; 0 to 4, scale-free).
@@ -63,33 +71,17 @@ def consistency_loss(q_source: torch.Tensor, q_target: torch.Tensor, rotation: t
     >>> float(consistency_loss(q, q @ R.transpose(-1, -2), R)) < 1e-20
     True
     """
-    q_s, q_t = q_source.to(torch.float64), q_target.to(torch.float64)
-    diff = q_t - q_s @ rotation.to(torch.float64).transpose(-1, -2)  # [B, C, 3]
-    scale = 0.5 * (q_s.square().sum(dim=(-1, -2)) + q_t.square().sum(dim=(-1, -2)))
-    return (diff.square().sum(dim=(-1, -2)) / scale.clamp_min(1e-300)).mean()
-
-
-def _residuals(q_s: torch.Tensor, q_t: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
-    """``‖Q_t − Q_s Rᵀ‖²_F / ½(‖Q_s‖²_F + ‖Q_t‖²_F)`` ``[B, K]`` of features ``[B, C, 3]`` (float64) under
-    rotations ``[B, K, 3, 3]``."""
-    diff = q_t[:, None] - q_s[:, None] @ rotations.transpose(-1, -2)  # [B, K, C, 3]
-    scale = 0.5 * (q_s.square().sum(dim=(-1, -2)) + q_t.square().sum(dim=(-1, -2)))
-    return diff.square().sum(dim=(-1, -2)) / scale.clamp_min(1e-300)[:, None]
+    return _residuals(q_source.to(torch.float64), q_target.to(torch.float64), rotation.to(torch.float64)[:, None]).mean()
 
 
 def _turns_about_axes(points: torch.Tensor) -> torch.Tensor:
     """The quarter, half and three-quarter turns ``[B, 9, 3, 3]`` about each principal axis of clouds
     ``[B, N, 3]`` (float64, no gradient): the near-symmetries of boxes, tables and cabinets."""
-    centred = points.detach().to(torch.float64) - points.detach().to(torch.float64).mean(dim=1, keepdim=True)
+    p = points.detach().to(torch.float64)
+    centred = p - p.mean(dim=1, keepdim=True)
     axes = torch.linalg.eigh(centred.transpose(1, 2) @ centred).eigenvectors.transpose(1, 2)  # [B, 3, 3]: rows
-    a = axes[:, :, None, :].expand(-1, -1, 3, -1).reshape(-1, 9, 3)  # [B, 9, 3]: each axis, thrice
-    angle = torch.tensor([0.5, 1.0, 1.5], dtype=torch.float64).repeat(3) * math.pi  # [9]
-    cross = torch.zeros(*a.shape, 3, dtype=torch.float64)  # [a]_x
-    cross[..., 0, 1], cross[..., 0, 2], cross[..., 1, 2] = -a[..., 2], a[..., 1], -a[..., 0]
-    cross = cross - cross.transpose(-1, -2)
-    outer = a[..., :, None] * a[..., None, :]
-    eye = torch.eye(3, dtype=torch.float64)
-    return outer + torch.cos(angle)[:, None, None] * (eye - outer) + torch.sin(angle)[:, None, None] * cross  # Rodrigues
+    angle = torch.tensor([0.5, 1.0, 1.5], dtype=torch.float64) * math.pi  # [3]
+    return axis_angle_to_matrix((axes[:, :, None, :] * angle[:, None]).reshape(-1, 9, 3))  # each axis at each angle
 
 
 def turn_loss(q_source: torch.Tensor, q_target: torch.Tensor, rotation: torch.Tensor, source_points: torch.Tensor,
