@@ -93,6 +93,10 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--match-points", action=argparse.BooleanOptionalAction, default=True,
                    help="subsample both clouds of a pair to the smaller one's count, so that the encoder sees "
                    "one density on both sides (default: on)")
+    p.add_argument("--descriptors", choices=("auto", "fpfh", "learned"), default="auto",
+                   help="the local descriptors whose matches propose poses when the fit is poor (partial views): "
+                   "learned, the model's per-point descriptors (weights that have them, e.g. the default); fpfh, "
+                   "FPFH (Open3D); auto (default): learned where the weights have them, else fpfh")
     p.add_argument("--align", choices=("verify", "features", "axes", "search"), default="verify",
                    help="verify (default): the feature rotation and the principal-axes rotations, the one that fits "
                    f"best wins (see --refine), and when even its fit is poor (partial scans) FPFH-RANSAC poses too; search: those and {SEARCH_SET} more spread over all rotations, for partial "
@@ -214,6 +218,7 @@ def _benchmark_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparse
                        f"equivreg(search) with {SEARCH_SET} more hypotheses spread over all rotations (default on the scan suites and speed); "
                        "unrefined closed forms: equivreg(verify) the same hypotheses, equivreg(features) the paper's method alone, "
                        "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball)/(kernel) the ablation's neighbourhoods on the same weights; equivreg(compiled) the default with --compile (its compilation inside the timings); "
+                       "equivreg(fpfh) / equivreg(learned) the default with --descriptors fpfh / learned; "
                        "equivreg@WEIGHTS runs with other weights (e.g. equivreg@tiny-7scenes)")
     bench.add_argument("--angles", default="0,30,60,90,120,150,180", help="max initial angles (default 0,30,...,180)")
     bench.add_argument("--limit", type=_int_at_least(1), help="shapes / meshes / frames / fragment pairs per suite (7scenes-partial: frame pairs per gap; evenly spread; "
@@ -375,7 +380,7 @@ def _check_output(args: argparse.Namespace) -> None:
 def _registration_options(args: argparse.Namespace) -> dict:
     return {"points": args.points or None, "sampling": args.sampling, "seed": args.seed, "refine": args.refine,
             "votes": args.votes, "match_points": args.match_points, "align": args.align, "device": args.device,
-            "compile": args.compile}
+            "compile": args.compile, "descriptors": args.descriptors}
 
 
 def _cmd_register(args: argparse.Namespace) -> int:

@@ -79,8 +79,9 @@ def test_verify_decides_by_the_proposals_support_once_widened():
 
 
 def test_dense_inputs_are_described_on_more_points_and_decided_by_support(monkeypatch):
-    """An input denser than its scored sample is matched on up to DESCRIPTOR_POINTS of each cloud, and
-    the matches' support decides; at the scored density the poses alone are proposed."""
+    """FPFH: an input denser than its scored sample is matched on up to DESCRIPTOR_POINTS of each cloud, and
+    the matches' support decides; at the scored density the poses alone are proposed. Learned descriptors
+    match the scored samples (their training density), poses alone."""
     big, small = asymmetric_cloud(6000, seed=1), asymmetric_cloud(800, seed=2)
     assert len(described_on(Cloud(big, None), Sampling.FPS, 0).points) == defaults.DESCRIPTOR_POINTS
     assert len(described_on(Cloud(small, None), Sampling.FPS, 0).points) == 800
@@ -88,9 +89,10 @@ def test_dense_inputs_are_described_on_more_points_and_decided_by_support(monkey
     monkeypatch.setattr(pipeline, "descriptor_proposal", lambda s, t, **kw: seen.append(("support", len(s), len(t))) or Proposal(np.zeros((0, 4, 4))))
     monkeypatch.setattr(pipeline, "descriptor_poses", lambda s, t, **kw: seen.append(("poses", len(s), len(t))) or np.zeros((0, 4, 4)))
     monkeypatch.setattr(defaults, "SEARCH_FIT", -1.0)  # always widen
-    pipeline.register(big, big[::-1] + 1.0, model="init:tiny", points=256)
-    pipeline.register(small, small[::-1] + 1.0, model="init:tiny", points=800)
-    assert seen == [("support", defaults.DESCRIPTOR_POINTS, defaults.DESCRIPTOR_POINTS), ("poses", 800, 800)]
+    pipeline.register(big, big[::-1] + 1.0, model="init:tiny", points=256, descriptors="fpfh")
+    pipeline.register(small, small[::-1] + 1.0, model="init:tiny", points=800, descriptors="fpfh")
+    pipeline.register(big, big[::-1] + 1.0, model="init:tiny", points=256)  # auto: the model's own descriptors
+    assert seen == [("support", defaults.DESCRIPTOR_POINTS, defaults.DESCRIPTOR_POINTS), ("poses", 800, 800), ("poses", 256, 256)]
 
 
 def test_descriptor_proposal_poses_are_descriptor_poses():

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from equivreg.errors import CheckpointError, InputError
-from equivreg.models import DecoderConfig, EncoderConfig, EquivRegModel, load_checkpoint, load_model
+from equivreg.models import DECODER_PRESETS, ENCODER_PRESETS, DecoderConfig, EncoderConfig, EquivRegModel, LocalConfig, load_checkpoint, load_model
 from equivreg.nn import assert_equivariant
 from equivreg.train import load_config, occupancy_loss, registration_loss, train, turn_loss
 from equivreg.train.config import CONFIG_DIR
@@ -120,6 +120,23 @@ def test_a_stage_with_the_turn_term_logs_it(tmp_path):
     assert len(rows) == 3 and all(float(r["turn_loss"]) > 0 for r in rows)
 
 
+def test_a_descriptor_stage_trains_the_descriptors_alone(tmp_path):
+    text = tiny_config(tmp_path, steps=(0, 3)).read_text().replace("threads = 1", "threads = 1\ndescriptors = true")
+    (tmp_path / "cfg.toml").write_text(text.replace(
+        "registration_weight = 1.0", "registration_weight = 0.0\noccupancy_weight = 0.0\ndescriptor_weight = 1.0\ncrop = 0.7").replace(
+        "points = [64, 128]", "points = [600, 600]"))  # dense enough for seen points (MATCH_POSITIVE)
+    cfg = load_config(tmp_path / "cfg.toml")
+    torch.manual_seed(cfg.seed)  # the trainer's initial weights
+    start = EquivRegModel(ENCODER_PRESETS["tiny"], DECODER_PRESETS["tiny"], local=LocalConfig()).state_dict()
+    train(cfg, progress=False)
+    with open(tmp_path / "run" / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 and all(float(r["descriptor_loss"]) > 0 and r["registration_loss"] == "" for r in rows)
+    done = load_checkpoint(tmp_path / "run" / "last.pt").state_dict()
+    assert all(torch.equal(start[k], done[k]) for k in start if not k.startswith("local."))  # the encoder was not run
+    assert not all(torch.equal(start[k], done[k]) for k in start if k.startswith("local."))
+
+
 def test_shipped_configs_load_and_bad_configs_are_refused(tmp_path):
     names = sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
     assert {"tiny", "small", "small-7scenes", "paper-gpu"} <= set(names)
@@ -134,6 +151,8 @@ def test_shipped_configs_load_and_bad_configs_are_refused(tmp_path):
         "preset = \n": "cannot parse",
         "preset = 'tiny'\ncheckpoint_every = 0\n": "checkpoint_every",
         "preset = 'tiny'\n[stage1]\nsteps = 5\nregistration_weight = 1.0\n": "occupancy only",
+        "preset = 'tiny'\n[stage2]\ndescriptor_weight = 1.0\n": "needs descriptors = true",
+        "preset = 'tiny'\ndescriptors = true\n[stage3]\nsteps = 5\noccupancy_weight = 0.0\ndescriptor_weight = 1.0\n": "no point correspondences",
     }
     for i, (text, match) in enumerate(refused.items()):
         (tmp_path / f"bad{i}.toml").write_text(text)

@@ -389,7 +389,9 @@ _VARIANTS = {
     "axes": {"align": "axes", "refine": "none"},
     "verify": {"align": "verify", "refine": "none"},
     "search": {"align": "search"},  # refined (fast), like equivreg
-    "compiled": {"compile": True},  # the default with torch.compile of the encoder (its compilation timed too)
+    "compiled": {"compile": True},
+    "fpfh": {"descriptors": "fpfh"},  # the default, FPFH proposing on a poor fit even where the model has learned descriptors
+    "learned": {"descriptors": "learned"},  # the default, the model's learned descriptors proposing  # the default with torch.compile of the encoder (its compilation timed too)
 }
 
 
@@ -423,7 +425,7 @@ def _method_opts(method: str, weights: str | None, seed: int) -> tuple[str, dict
 
 def _on_neighbourhood(model: EquivRegModel, radius: float | None, ball: str) -> EquivRegModel:
     """The same weights with the edge layer on other neighbourhoods (a new model: config and layer agree)."""
-    other = EquivRegModel(replace(model.encoder_config, radius=radius, ball=ball), model.decoder_config,
+    other = EquivRegModel(replace(model.encoder_config, radius=radius, ball=ball), model.decoder_config, local=model.local_config,
                           name=model.name, trained=model.trained)
     other.load_state_dict(model.state_dict())
     return other.to(next(model.parameters()).dtype).eval()

@@ -2,6 +2,7 @@
 
 from .decoder import DECODER_PRESETS, DecoderConfig, OccupancyDecoder
 from .encoder import ENCODER_PRESETS, EncoderConfig, VNResnetPointnet
+from .local import LocalConfig, VNLocalDescriptor
 from .model import (
     DEFAULT_WEIGHTS,
     WEIGHTS_DIR,
@@ -20,6 +21,8 @@ __all__ = [
     "ENCODER_PRESETS",
     "EncoderConfig",
     "VNResnetPointnet",
+    "LocalConfig",
+    "VNLocalDescriptor",
     "DEFAULT_WEIGHTS",
     "WEIGHTS_DIR",
     "EquivRegModel",

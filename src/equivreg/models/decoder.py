@@ -9,12 +9,13 @@ code); ``simple`` is a lighter variant (the code added once, plain ResNet blocks
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import torch
 from torch import nn
+
+from ._config import DictConfig
 
 from ..nn import VNInvariant
 
@@ -22,7 +23,8 @@ __all__ = ["DecoderConfig", "DECODER_PRESETS", "OccupancyDecoder"]
 
 
 @dataclass(frozen=True)
-class DecoderConfig:
+class DecoderConfig(DictConfig):
+    _what = "decoder config"
     """Architecture of :class:`OccupancyDecoder` (``c_dim`` comes from the encoder)."""
 
     hidden: int = 128
@@ -35,15 +37,7 @@ class DecoderConfig:
         if min(self.hidden, self.n_blocks) < 1:
             raise ValueError(f"hidden and n_blocks must be positive: {self}")
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> DecoderConfig:
-        unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
-        if unknown:
-            raise ValueError(f"unknown decoder config keys: {sorted(unknown)}")
-        return cls(**d)
 
 
 #: Decoders matching the encoder presets (``paper``: OccNet's hidden size 256).

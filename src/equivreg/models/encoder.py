@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import torch
 from torch import nn
+
+from ._config import DictConfig
 
 from ..nn import BALLS, EdgeInit, VNLeakyReLU, VNLinear, VNMaxPool, VNMeanPool, VNResnetBlock
 
@@ -15,7 +17,8 @@ __all__ = ["EncoderConfig", "ENCODER_PRESETS", "KERNEL_RADIUS", "VNResnetPointne
 
 
 @dataclass(frozen=True)
-class EncoderConfig:
+class EncoderConfig(DictConfig):
+    _what = "encoder config"
     """Architecture of :class:`VNResnetPointnet`.
 
     Attributes:
@@ -53,8 +56,6 @@ class EncoderConfig:
         if self.radius is not None and self.radius <= 0:
             raise ValueError(f"radius must be positive or None, got {self.radius}")
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
     def same_weights(self, other: EncoderConfig) -> bool:
         """Whether ``other`` has this architecture's weights: equal but for the neighbourhood
@@ -66,13 +67,6 @@ class EncoderConfig:
         hood = {"k": 1, "radius": None, "ball": "random"}
         return dataclasses.replace(self, **hood) == dataclasses.replace(other, **hood)
 
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> EncoderConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown encoder config keys: {sorted(unknown)}")
-        return cls(**d)
 
 
 #: The ``kernel`` neighbourhoods' radius (normalised units). From the closed form alone on 60 ModelNet40

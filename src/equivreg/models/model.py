@@ -15,6 +15,7 @@ from ..errors import CheckpointError, UntrainedModelWarning
 from ..geometry import Alignment, kabsch
 from .decoder import DecoderConfig, OccupancyDecoder
 from .encoder import ENCODER_PRESETS, EncoderConfig, VNResnetPointnet
+from .local import LocalConfig, VNLocalDescriptor
 
 __all__ = [
     "EquivRegModel",
@@ -39,19 +40,23 @@ INIT_SEED = 0
 
 
 class EquivRegModel(nn.Module):
-    """Encoder plus closed-form feature alignment, and (for training) an occupancy decoder.
+    """Encoder plus closed-form feature alignment, and (for training) an occupancy decoder; optionally
+    a per-point descriptor network for matching partial views.
 
     ``encode(points [B, N, 3]) -> Q [B, C, 3]``; ``align(Q_src, Q_tgt)`` solves the orthogonal
     Procrustes problem ``Q_tgt ≈ Q_src Rᵀ`` (Horn/Kabsch on the ``C`` feature rows, float64);
-    ``occupancy_logits(queries [B, T, 3], Q) -> [B, T]``.
+    ``occupancy_logits(queries [B, T, 3], Q) -> [B, T]``; ``describe(points [B, N, 3]) -> [B, N, D]``
+    (with ``local``).
     """
 
     def __init__(
-        self, encoder: EncoderConfig | None = None, decoder: DecoderConfig | None = None, *, name: str = "custom", trained: bool = False
+        self, encoder: EncoderConfig | None = None, decoder: DecoderConfig | None = None, *, local: LocalConfig | None = None,
+        name: str = "custom", trained: bool = False
     ) -> None:
         super().__init__()
         self.encoder = VNResnetPointnet(encoder)
         self.decoder = OccupancyDecoder(self.encoder.config.c_dim, decoder) if decoder is not None else None
+        self.local = VNLocalDescriptor(local) if local is not None else None
         self.name = name
         self.trained = trained
 
@@ -63,8 +68,18 @@ class EquivRegModel(nn.Module):
     def decoder_config(self) -> DecoderConfig | None:
         return None if self.decoder is None else self.decoder.config
 
+    @property
+    def local_config(self) -> LocalConfig | None:
+        return None if self.local is None else self.local.config
+
     def encode(self, points: torch.Tensor) -> torch.Tensor:
         return self.encoder(points)
+
+    def describe(self, points: torch.Tensor) -> torch.Tensor:
+        """Unit per-point descriptors ``[B, N, D]`` of clouds ``[B, N, 3]`` (both of a pair at one scale)."""
+        if self.local is None:
+            raise ValueError(f"model {self.name!r} has no local descriptor network")
+        return self.local(points)
 
     def occupancy_logits(self, queries: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
         if self.decoder is None:
@@ -87,6 +102,7 @@ def save_checkpoint(model: EquivRegModel, path: str | os.PathLike[str], **extra:
         "version": CHECKPOINT_VERSION,
         "encoder": model.encoder_config.to_dict(),
         "decoder": None if model.decoder_config is None else model.decoder_config.to_dict(),
+        "local": None if model.local_config is None else model.local_config.to_dict(),
         "name": model.name,
         "trained": model.trained,
         "state_dict": model.state_dict(),
@@ -136,10 +152,11 @@ def load_checkpoint(path: str | os.PathLike[str]) -> EquivRegModel:
     if payload.get("version") != CHECKPOINT_VERSION:
         raise CheckpointError(f"{path}: checkpoint version {payload.get('version')} is not supported (expected {CHECKPOINT_VERSION})")
     try:
-        decoder = payload.get("decoder")
+        decoder, local = payload.get("decoder"), payload.get("local")
         model = EquivRegModel(
             EncoderConfig.from_dict(payload["encoder"]),
             None if decoder is None else DecoderConfig.from_dict(decoder),
+            local=None if local is None else LocalConfig.from_dict(local),
             name=str(payload.get("name", path.stem)),
             trained=bool(payload.get("trained", True)),
         )
@@ -162,7 +179,8 @@ def load_model(weights: str | os.PathLike[str] | None = None) -> EquivRegModel:
     * ``None`` / ``"default"``: the default model (:data:`DEFAULT_WEIGHTS`);
     * a shipped name (a ``weights/<name>.pt`` file of the package);
     * ``"init:<preset>"``: the deterministic seeded initialisation of an encoder preset
-      (``paper``, ``paper-c342``, ``small``, ``tiny``): untrained, exact for rotated copies only;
+      (``paper``, ``paper-c342``, ``small``, ``tiny``) and of a local descriptor network
+      (:class:`~equivreg.models.LocalConfig`): untrained, exact for rotated copies only;
     * a path to a checkpoint file.
 
     Untrained models emit :class:`UntrainedModelWarning`.
@@ -174,7 +192,7 @@ def load_model(weights: str | os.PathLike[str] | None = None) -> EquivRegModel:
             raise CheckpointError(f"unknown preset {preset!r}: choose from {', '.join(ENCODER_PRESETS)}")
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(INIT_SEED)
-            model = EquivRegModel(ENCODER_PRESETS[preset], name=name, trained=False)
+            model = EquivRegModel(ENCODER_PRESETS[preset], local=LocalConfig(), name=name, trained=False)
     elif (WEIGHTS_DIR / f"{name}.pt").is_file():
         model = load_checkpoint(WEIGHTS_DIR / f"{name}.pt")
     elif Path(name).suffix or os.sep in name or Path(name).exists():

@@ -28,7 +28,7 @@ from ..geometry import kabsch
 from . import defaults
 from .scoring import distinct_poses
 
-__all__ = ["fpfh", "descriptor_matches", "descriptor_poses", "descriptor_proposal", "Matches", "Proposal"]
+__all__ = ["fpfh", "Describer", "descriptor_matches", "descriptor_poses", "descriptor_proposal", "Matches", "Proposal"]
 
 
 def fpfh(points: np.ndarray, spacing: float, normals: np.ndarray | None = None) -> np.ndarray:
@@ -139,23 +139,29 @@ class Matches:
         return T.numpy()
 
 
+#: Descriptors ``([N, D], [M, D])`` of two clouds ``[N, 3]``, ``[M, 3]`` (e.g. a model's learned ones).
+Describer = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
 def descriptor_matches(source: np.ndarray, target: np.ndarray, *,
-                       normals: tuple[np.ndarray | None, np.ndarray | None] = (None, None)) -> Matches:
-    """The FPFH matches of ``source`` ``[N, 3]`` and ``target`` ``[M, 3]`` (``normals``: of each, where
-    known), descriptors and the inlier distance scaled by the target's point spacing."""
+                       normals: tuple[np.ndarray | None, np.ndarray | None] = (None, None), describe: Describer | None = None) -> Matches:
+    """The descriptor matches of ``source`` ``[N, 3]`` and ``target`` ``[M, 3]``: FPFH (``normals``: of
+    each, where known) or ``describe``'s, and the inlier distance scaled by the target's point spacing."""
     spacing = point_spacing(target) if min(len(source), len(target)) >= 3 else 0.0  # three matches fix a pose
     c_s, c_t = source.mean(axis=0), target.mean(axis=0)  # centred: the squared distances cancel less
     if spacing <= 0:
         return Matches(torch.zeros(0, 3, dtype=torch.float64), torch.zeros(0, 3, dtype=torch.float64), c_s, c_t, 0.0)
-    matches = _matches(fpfh(source, spacing, normals[0]), fpfh(target, spacing, normals[1]))
+    described = describe(source, target) if describe is not None else (fpfh(source, spacing, normals[0]), fpfh(target, spacing, normals[1]))
+    matches = _matches(*described)
     return Matches(torch.from_numpy(source[matches[:, 0]] - c_s), torch.from_numpy(target[matches[:, 1]] - c_t), c_s, c_t,
                    defaults.RANSAC_INLIER * spacing)
 
 
 def descriptor_poses(source: np.ndarray, target: np.ndarray, *, normals: tuple[np.ndarray | None, np.ndarray | None] = (None, None),
-                     count: int = defaults.DESCRIPTOR_POSES, trials: int = defaults.RANSAC_TRIALS, seed: int = 0) -> np.ndarray:
+                     count: int = defaults.DESCRIPTOR_POSES, trials: int = defaults.RANSAC_TRIALS, seed: int = 0,
+                     describe: Describer | None = None) -> np.ndarray:
     """Up to ``count`` distinct poses ``[K, 4, 4]`` (``target ≈ T·source``), best supported first, from
-    FPFH matches of ``source`` ``[N, 3]`` and ``target`` ``[M, 3]`` (``normals``: of each, where known).
+    FPFH (or ``describe``'s) matches of ``source`` ``[N, 3]`` and ``target`` ``[M, 3]`` (``normals``: of each, where known).
 
     >>> rng = np.random.default_rng(0); P = rng.normal(size=(800, 3)) * [3.0, 2.0, 1.0]
     >>> from scipy.spatial.transform import Rotation
@@ -164,7 +170,7 @@ def descriptor_poses(source: np.ndarray, target: np.ndarray, *, normals: tuple[n
     >>> T.shape[1:], bool(np.abs(T[0, :3, :3] - R).max() < 0.05), bool(np.abs(T[0, :3, 3] - 1.0).max() < 0.05)  # near: to be polished
     ((4, 4), True, True)
     """
-    return descriptor_matches(source, target, normals=normals).poses(count=count, trials=trials, seed=seed)
+    return descriptor_matches(source, target, normals=normals, describe=describe).poses(count=count, trials=trials, seed=seed)
 
 
 class Proposal(NamedTuple):
@@ -180,8 +186,8 @@ class Proposal(NamedTuple):
 
 
 def descriptor_proposal(source: np.ndarray, target: np.ndarray, *, normals: tuple[np.ndarray | None, np.ndarray | None] = (None, None),
-                        seed: int = 0) -> Proposal:
+                        seed: int = 0, describe: Describer | None = None) -> Proposal:
     """:func:`descriptor_poses` and the support of their matches, as a :class:`Proposal` of poses on the
     overlap (``capped``: matched on clouds denser than the scored ones, they are as close as their spacing)."""
-    matches = descriptor_matches(source, target, normals=normals)
+    matches = descriptor_matches(source, target, normals=normals, describe=describe)
     return Proposal(matches.poses(seed=seed), matches.support, capped=True)

@@ -13,7 +13,7 @@ import torch
 from ..errors import InputError
 from . import defaults
 
-__all__ = ["Align", "Refine", "Sampling", "Precision", "RegistrationOptions"]
+__all__ = ["Align", "Refine", "Sampling", "Precision", "Descriptors", "RegistrationOptions"]
 
 
 class Align(str, Enum):
@@ -54,6 +54,17 @@ class Precision(str, Enum):
     AUTO = "auto"  # float32 for trained models, float64 for untrained ones (exact rotated copies)
     FLOAT32 = "float32"
     FLOAT64 = "float64"
+
+
+class Descriptors(str, Enum):
+    """Which local descriptors propose poses when the hypotheses fit poorly (a partial view)."""
+
+    #: the model's learned per-point descriptors where it has them, else FPFH
+    AUTO = "auto"
+    #: FPFH (Rusu et al. 2009, through Open3D) on the denser of the scored and the fit's samples
+    FPFH = "fpfh"
+    #: the model's learned per-point descriptors on the scored samples (:meth:`EquivRegModel.describe`)
+    LEARNED = "learned"
 
 
 def _enum(kind: type[Enum], value: Any, field: str) -> Enum:
@@ -107,9 +118,11 @@ class RegistrationOptions:
     #: process and batch shape (~35 s on a machine's first use, ~4-8 s from its on-disk cache):
     #: for batches of many pairs (docs/benchmarks.md, *torch.compile at inference*)
     compile: bool = False
+    descriptors: Descriptors = Descriptors.AUTO
 
     def __post_init__(self) -> None:
-        for name, kind in (("align", Align), ("refine", Refine), ("sampling", Sampling), ("precision", Precision)):
+        for name, kind in (("align", Align), ("refine", Refine), ("sampling", Sampling), ("precision", Precision),
+                           ("descriptors", Descriptors)):
             object.__setattr__(self, name, _enum(kind, getattr(self, name), name))
         if self.points is not None:
             object.__setattr__(self, "points", _integer(self.points, "points", 1))

@@ -17,12 +17,12 @@ from ..cloud import principal_frames
 from ..errors import InputError
 from ..models import EquivRegModel, load_model
 from . import defaults
-from .correspondence import Proposal, descriptor_poses, descriptor_proposal
+from .correspondence import Describer, Proposal, descriptor_poses, descriptor_proposal
 from .encode import Sampled, described_on, encode, sample
 from .evaluation import Evaluation, evaluate
 from .hypotheses import Hypotheses, pair_hypotheses
 from .inputs import Cloud, CloudLike, read_inputs
-from .options import Align, Precision, RegistrationOptions, Refine
+from .options import Align, Descriptors, Precision, RegistrationOptions, Refine
 from .refine import Refiner, icp_spacing, poses, refine_icp
 from .result import Diagnostics, RegistrationResult, RunnerUp
 from .scoring import Verified
@@ -48,6 +48,9 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     dtype = torch.float32 if trained else torch.float64
     model = model.to(device=options.device, dtype=dtype).eval()
     min_points = model.encoder_config.k + 1
+    if options.descriptors is Descriptors.LEARNED and model.local is None:
+        raise InputError(f"descriptors='learned': model {model.name!r} has no local descriptor network (use 'fpfh' or 'auto')")
+    describe = learned_describer(model, dtype) if model.local is not None and options.descriptors is not Descriptors.FPFH else None
     if options.points is not None and options.points < min_points:
         raise InputError(f"points must be at least {min_points} for model {model.name!r} (its neighbours k + 1), got {options.points}")
     start = time.perf_counter()
@@ -79,7 +82,7 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
         dense = options.refine is Refine.ICP or (options.refine is Refine.FAST and _finished(inputs[a], inputs[b]))
         icp, finish = _icp(inputs[a], inputs[b], fit_a, fit_b) if dense else (None, None)
         steps = 0 if options.refine is Refine.NONE else defaults.POLISH_STEPS
-        propose = _proposer(fit_a, fit_b, options) if found.descriptors else None
+        propose = _proposer(fit_a, fit_b, options, describe) if found.descriptors else None
         verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp if options.refine is Refine.ICP else None,
                           propose=propose, normals=(src.normals, tgt.normals))
         if options.refine is Refine.NONE:  # the hypothesis itself, centroids of every point aligned
@@ -125,12 +128,30 @@ def _icp(source: Cloud, target: Cloud, coarse_source: Cloud, coarse_target: Clou
     return (lambda T: refine_icp(coarse_source.points, coarse_target.points, T, threshold=near)), finish
 
 
-def _proposer(dense_source: Cloud, dense_target: Cloud, options: RegistrationOptions) -> Proposer:
-    """Descriptor poses of a pair: on the scored clouds, or where the ``dense_`` samples (the ones the fit
+def learned_describer(model: EquivRegModel, dtype: torch.dtype) -> Describer:
+    """``model.describe`` of two clouds, each centred on its centroid and both scaled by one length (the
+    target's RMS radius to 0.5, as the encoder's inputs): the descriptors see offsets only, at one scale."""
+    device = next(model.parameters()).device
+
+    def describe(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        centred = [c - c.mean(axis=0) for c in (source, target)]
+        scale = 2.0 * float(np.sqrt((centred[1] ** 2).sum(axis=1).mean()))
+        with torch.no_grad():
+            return tuple(model.describe(torch.from_numpy(c / max(scale, 1e-300)).to(device, dtype)[None])[0].to("cpu", torch.float64).numpy()
+                         for c in centred)
+
+    return describe
+
+
+def _proposer(dense_source: Cloud, dense_target: Cloud, options: RegistrationOptions, describe: Describer | None) -> Proposer:
+    """Descriptor poses of a pair. Learned (``describe``): on the scored clouds, at the density they were
+    trained at. FPFH: on the scored clouds, or where the ``dense_`` samples (the ones the fit
     is measured on) have more points, on those (FPFH of 1024 points of a room describes metre-wide
     patches) — and only then with their matches' support, which at the scored density chose worse
     than the fit alone (``SUPPORT_TIE`` in docs/tuning.md)."""
     def propose(src: np.ndarray, tgt: np.ndarray, normals: tuple[np.ndarray, np.ndarray]) -> Proposal:
+        if describe is not None:
+            return Proposal(descriptor_poses(src, tgt, describe=describe, seed=options.seed))
         if len(dense_source.points) <= len(src) and len(dense_target.points) <= len(tgt):
             return Proposal(descriptor_poses(src, tgt, normals=normals, seed=options.seed))
         return descriptor_proposal(dense_source.points, dense_target.points, normals=(dense_source.normals, dense_target.normals),

@@ -157,6 +157,9 @@ class StageConfig:
             residual the smallest among the source's quarter and half turns about its principal axes
             (what the features must tell apart to judge poses that fit alike).
         turn_temperature: the residual scale of that softmax.
+        descriptor_weight: weight of :func:`~equivreg.train.descriptor_loss` (stage 2, with
+            ``descriptors``): per-point descriptors that tell each seen source point's match among
+            the target's points. With every other weight 0 the encoder is not run (nor trained).
         match_points: stages 2, 3: both clouds of a pair get the same (random) count, as ``register``
             samples them by default (``match_points``); ``false`` draws each cloud's count on its own,
             so that pairs also differ in density.
@@ -183,6 +186,7 @@ class StageConfig:
     conditioning_target: float = _setting(0.25, 0, 1, open_lo=True)
     turn_weight: float = _setting(0.0, 0)
     turn_temperature: float = _setting(0.1, 0, open_lo=True)
+    descriptor_weight: float = _setting(0.0, 0)
     match_points: bool = False
     fps: bool = False
     crop: float = _setting(1.0, 0.3, 1.0)  # below 0.3 a crop of 400 points is a sliver: nothing to register
@@ -258,6 +262,7 @@ class TrainConfig:
     threads: int | None = _setting(None, 1)  # torch threads per process (default: torch's choice)
     checkpoint_every: int = _setting(100, 1)
     compile: bool = False  # torch.compile the encoder and decoder
+    descriptors: bool = False  # the model has a local descriptor network (models.LocalConfig's defaults)
     data: DataConfig = field(default_factory=DataConfig)
     val: ValConfig = field(default_factory=ValConfig)
     stage1: StageConfig = field(default_factory=lambda: StageConfig(steps=1000, batch_size=16))
@@ -270,6 +275,10 @@ class TrainConfig:
         _check_fields(self)
         if self.preset not in ENCODER_PRESETS:
             raise InputError(f"preset = {self.preset!r}: choose from {', '.join(ENCODER_PRESETS)}")
+        if (self.stage2.descriptor_weight or self.stage3.descriptor_weight) and not self.descriptors:
+            raise InputError("descriptor_weight needs descriptors = true (a model with a local descriptor network)")
+        if self.stage3.descriptor_weight:
+            raise InputError("stage 3's scan pairs have no point correspondences: its descriptor_weight must be 0")
         if self.stage1.steps and self.stage1.registration_weight:
             raise InputError("stage 1 trains occupancy only: its registration_weight must be 0")
         if self.stage3.steps and self.stage3.occupancy_weight:

@@ -9,7 +9,10 @@ import torch.nn.functional as F
 
 from ..geometry import Alignment, axis_angle_to_matrix, chordal_distance, kabsch
 
-__all__ = ["occupancy_loss", "registration_loss", "consistency_loss", "turn_loss", "conditioning_loss", "occupancy_iou"]
+__all__ = [
+    "occupancy_loss", "registration_loss", "consistency_loss", "turn_loss", "conditioning_loss", "descriptor_loss", "occupancy_iou",
+    "MATCH_POSITIVE", "MATCH_NEGATIVE", "MATCH_TEMPERATURE", "MATCH_ANCHORS",
+]
 
 
 def occupancy_loss(logits: torch.Tensor, occupancy: torch.Tensor, balanced: bool = False) -> torch.Tensor:
@@ -125,6 +128,54 @@ def conditioning_loss(q: torch.Tensor, target: float = 0.25) -> torch.Tensor:
     gram = q.transpose(-1, -2).to(torch.float64) @ q.to(torch.float64)  # [B, 3, 3]
     lam = torch.linalg.eigvalsh(gram).clamp_min(1e-300)  # ascending: s3², s2², s1²
     return F.relu(math.log(target) - 0.5 * torch.log(lam[:, 0] / lam[:, 2])).mean()
+
+
+#: A source point counts as seen in the target when the truth puts it within this distance of a target
+#: point (normalised units, RMS radius 0.5: about the spacing of 720 points of a 70 % crop).
+MATCH_POSITIVE = 0.03
+#: Target points nearer than this to where the truth puts an anchor are neither its match nor a negative:
+#: about two spacings — a pose from matches within ``RANSAC_INLIER`` spacings is as good as from exact ones.
+MATCH_NEGATIVE = 0.12
+#: The softmax temperature of :func:`descriptor_loss` over cosine similarities (FCGF / InfoNCE's usual 0.07).
+MATCH_TEMPERATURE = 0.07
+#: Anchors per pair of :func:`descriptor_loss` (the rest of the seen points are not used that step).
+MATCH_ANCHORS = 256
+
+
+def descriptor_loss(d_source: torch.Tensor, d_target: torch.Tensor, source_in_target: torch.Tensor,
+                    target_points: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """InfoNCE of per-point descriptors: for up to ``MATCH_ANCHORS`` source points that the truth puts within
+    ``MATCH_POSITIVE`` of a target point, the cross-entropy of that point among every target point farther
+    than ``MATCH_NEGATIVE`` (cosine similarities over ``MATCH_TEMPERATURE``). Returns the loss (mean over
+    pairs with 8 such points or more, 0 without any) and the fraction of anchors whose most similar
+    target point is their match.
+
+    ``d_source`` ``[B, N, D]``, ``d_target`` ``[B, M, D]`` unit descriptors; ``source_in_target`` ``[B, N, 3]``
+    the source points moved by the truth into the frame of ``target_points`` ``[B, M, 3]``.
+
+    >>> t = torch.randn(1, 40, 3); d = torch.nn.functional.normalize(torch.randn(1, 40, 8), dim=-1)
+    >>> loss, hit = descriptor_loss(d, d, t, t)  # every point its own match, told apart by random descriptors
+    >>> bool(loss > 0), bool(hit > 0.9)
+    (True, True)
+    """
+    losses, hits = [], []
+    for ds, dt, moved, pt in zip(d_source, d_target, source_in_target.detach(), target_points.detach()):
+        dist = torch.cdist(moved, pt)  # [N, M]
+        nearest, match = dist.min(dim=1)
+        seen = torch.nonzero(nearest < MATCH_POSITIVE).squeeze(1)
+        if len(seen) < 8:
+            continue
+        anchors = seen[torch.randperm(len(seen), generator=generator, device=seen.device)[:MATCH_ANCHORS]]
+        logits = ds[anchors] @ dt.T / MATCH_TEMPERATURE  # [A, M]
+        ignored = dist[anchors] < MATCH_NEGATIVE
+        ignored[torch.arange(len(anchors)), match[anchors]] = False
+        logits = logits.masked_fill(ignored, float("-inf"))
+        losses.append(F.cross_entropy(logits, match[anchors]))
+        hits.append((logits.argmax(dim=1) == match[anchors]).float().mean())
+    if not losses:
+        zero = d_source.sum() * 0.0
+        return zero, zero.detach()
+    return torch.stack(losses).mean(), torch.stack(hits).mean().detach()
 
 
 def occupancy_iou(logits: torch.Tensor, occupancy: torch.Tensor) -> torch.Tensor:

@@ -35,15 +35,15 @@ from ..data.scans import SEVEN_SCENES_TEST_FROM
 from ..data.loaders import EpochBatches, OccupancySamples, PairSamples, RandomCounts, ScanPairSamples
 from ..errors import CheckpointError, InputError
 from ..geometry import rotation_error_deg
-from ..models import DECODER_PRESETS, ENCODER_PRESETS, EquivRegModel, save_checkpoint
+from ..models import DECODER_PRESETS, ENCODER_PRESETS, EquivRegModel, LocalConfig, save_checkpoint
 from ..models.model import check_finite_weights, load_weights
 from .config import DataConfig, StageConfig, TrainConfig
-from .losses import conditioning_loss, consistency_loss, occupancy_iou, occupancy_loss, registration_loss, turn_loss
+from .losses import conditioning_loss, consistency_loss, descriptor_loss, occupancy_iou, occupancy_loss, registration_loss, turn_loss
 
 __all__ = ["Trainer", "train"]
 
 METRIC_FIELDS = [
-    "step", "stage", "loss", "occupancy_loss", "registration_loss", "consistency_loss", "conditioning_loss", "turn_loss", "rotation_error_deg", "sv2_over_sv1", "sv3_over_sv1",
+    "step", "stage", "loss", "occupancy_loss", "registration_loss", "consistency_loss", "conditioning_loss", "turn_loss", "descriptor_loss", "descriptor_hits", "rotation_error_deg", "sv2_over_sv1", "sv3_over_sv1",
     "lr", "seconds_per_step", "val_iou", "val_rotation_error_deg",
 ]
 
@@ -94,10 +94,17 @@ class _Step(nn.Module):
             out["occupancy_loss"] = occupancy_loss(m.occupancy_logits(batch["queries"], q), batch["occupancy"], stage.occupancy_balanced)
             out["loss"] = stage.occupancy_weight * out["occupancy_loss"]
             return out
+        loss = 0.0
+        if stage.descriptor_weight > 0:
+            out["descriptor_loss"], out["descriptor_hits"] = _descriptor_terms(m, batch)
+            loss = stage.descriptor_weight * out["descriptor_loss"]
+        if not _encodes(stage):
+            out["loss"] = loss
+            return out
         q_s, q_t = m.encode(batch["source_points"]), m.encode(batch["target_points"])
         reg, alignment = registration_loss(q_s, q_t, batch["rotation"])
         out["registration_loss"] = reg
-        loss = stage.registration_weight * reg
+        loss = loss + stage.registration_weight * reg
         if stage.consistency_weight > 0:
             out["consistency_loss"] = consistency_loss(q_s, q_t, batch["rotation"])
             loss = loss + stage.consistency_weight * out["consistency_loss"]
@@ -122,6 +129,23 @@ class _Step(nn.Module):
             out["sv3_over_sv1"] = (sv[:, 2] / sv[:, 0].clamp_min(1e-30)).mean()
             out["rotation_error_deg"] = rotation_error_deg(alignment.rotation, batch["rotation"].to(alignment.rotation.dtype)).mean()
         return out
+
+
+def _encodes(stage: StageConfig) -> bool:
+    """Whether a pair stage needs the clouds' global features: a term of them has weight."""
+    return any(w > 0 for w in (stage.registration_weight, stage.consistency_weight, stage.turn_weight,
+                               stage.conditioning_weight, stage.occupancy_weight))
+
+
+def _descriptor_terms(model: EquivRegModel, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`descriptor_loss` of a pair batch: both clouds described at the source's scale (as
+    ``register`` describes a pair at one scale), the source moved into the target's frame by the truth."""
+    s_s, s_t = batch["source_scale"][:, None, None], batch["target_scale"][:, None, None]
+    source, target = batch["source_points"], batch["target_points"] * (s_t / s_s)
+    d = model.describe(torch.cat([source, target]) if source.shape[1] == target.shape[1] else source)
+    d_s, d_t = (d[: len(source)], d[len(source) :]) if source.shape[1] == target.shape[1] else (d, model.describe(target))
+    moved = ((source * s_s + batch["source_centroid"][:, None]) @ batch["rotation"].transpose(1, 2) - batch["target_centroid"][:, None]) / s_s
+    return descriptor_loss(d_s, d_t, moved, target)
 
 
 def _plain(x):
@@ -209,7 +233,8 @@ class Trainer:
         self.progress = progress and self.rank == 0
 
         torch.manual_seed(cfg.seed)  # identical initial weights on every rank
-        self.model = EquivRegModel(ENCODER_PRESETS[cfg.preset], DECODER_PRESETS[cfg.preset], name=cfg.preset, trained=True)
+        self.model = EquivRegModel(ENCODER_PRESETS[cfg.preset], DECODER_PRESETS[cfg.preset], local=LocalConfig() if cfg.descriptors else None,
+                                   name=cfg.preset, trained=True)
         self.model.to(self.device)
         # compile the step, not the model: the model's state_dict keeps its plain keys
         self.step_module: nn.Module = torch.compile(_Step(self.model)) if cfg.compile else _Step(self.model)
@@ -282,7 +307,11 @@ class Trainer:
                 source = load_model(self.cfg.init_from)
                 if not source.encoder_config.same_weights(self.model.encoder_config) or source.decoder_config != self.model.decoder_config:
                     raise CheckpointError(f"init_from {self.cfg.init_from!r}: its architecture is not preset {self.cfg.preset!r}'s")
-                self.model.load_state_dict(source.state_dict())
+                if source.local_config is not None and source.local_config != self.model.local_config:
+                    raise CheckpointError(f"init_from {self.cfg.init_from!r}: its local descriptor network is not this run's")
+                # a source without a descriptor network gives the encoder and decoder; this run's stays as seeded
+                state = {k: v for k, v in source.state_dict().items() if self.model.local is not None or not k.startswith("local.")}
+                self.model.load_state_dict(state, strict=source.local_config is not None or self.model.local is None)
             return
         try:
             payload = torch.load(path, map_location=self.device, weights_only=True)
