@@ -13,6 +13,11 @@ The learned features as the judge (``--weights``, trained against untrained): a 
 how far the target's feature is from the source's turned by it, ``‖Q_t − Q_s Rᵀ‖² / ½(‖Q_s‖² + ‖Q_t‖²)``
 (the training's consistency term), alone or among the poses that fit within ``--tolerances`` of the best
 (``FIT_TOLERANCE``). A judge is worth its keep where it beats the fit at some tolerance, trained against untrained.
+
+A model's learned per-point descriptors (``--descriptors W``): their RANSAC poses join the starts, and a
+pose is also scored by how well the descriptors agree across it — the mean, over both clouds' points, of
+the cosine similarity of a point's descriptor and its nearest neighbour's in the other cloud where that
+lies within ``AGREE_WITHIN`` spacings (0 elsewhere): the overlap, weighted by whether its local shapes match.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from equivreg.models import load_model
 from equivreg.registration import defaults
 from equivreg.registration.correspondence import descriptor_poses
 from equivreg.registration.hypotheses import frame_rotations, search_rotations
+from equivreg.registration.pipeline import learned_describer
 from equivreg.registration.refine import _polish
 
 
@@ -50,6 +56,18 @@ CRITERIA = {
 }
 
 
+#: Nearest neighbours within this many target spacings count in the descriptors' agreement.
+AGREE_WITHIN = 2.0
+
+
+def agreement(d: dict[str, np.ndarray], desc: tuple[np.ndarray, np.ndarray]) -> float:
+    """Minus the descriptors' agreement across a pose (lower is better, as the other criteria)."""
+    d_s, d_t = desc
+    forward = np.where(d["df"] <= AGREE_WITHIN, (d_s * d_t[d["it"]]).sum(1), 0.0)
+    back = np.where(d["db"] <= AGREE_WITHIN, (d_t * d_s[d["js"]]).sum(1), 0.0)
+    return -0.5 * (forward.mean() + back.mean())
+
+
 #: Poses fitting within this factor of the best one are ranked by the features' residual (``--tolerances``).
 FIT_TOLERANCE = 1.1
 
@@ -62,13 +80,16 @@ def feature_residuals(model, case, rotations: np.ndarray) -> np.ndarray:
     return np.sum((qt - qs @ rotations.transpose(0, 2, 1)) ** 2, axis=(1, 2)) / (0.5 * (np.sum(qs**2) + np.sum(qt**2)))
 
 
-def pair_poses(case) -> tuple[np.ndarray, np.ndarray, list[dict[str, np.ndarray]]]:
-    """Every polished pose of a case: rotations ``[K, 3, 3]``, their errors ``[K]`` and distances."""
+def pair_poses(case, describe=None) -> tuple[np.ndarray, np.ndarray, list[dict[str, np.ndarray]]]:
+    """Every polished pose of a case: rotations ``[K, 3, 3]``, their errors ``[K]`` and distances (with
+    ``describe``, its descriptors' RANSAC poses too)."""
     src, tgt = case.pair.source, case.pair.target
     ns, nt = estimate_normals(src), estimate_normals(tgt)
     (vs, axs), (vt, axt) = principal_frames(src), principal_frames(tgt)
     rots = np.concatenate([frame_rotations(vs, axs, vt, axt), search_rotations(axs, axt)])
     found = descriptor_poses(src, tgt, normals=(ns, nt), seed=0)
+    if describe is not None:
+        found = np.concatenate([found, descriptor_poses(src, tgt, describe=describe, seed=0).reshape(-1, 4, 4)])
     starts_R = np.concatenate([rots, found[:, :3, :3]])
     starts_t = np.concatenate([tgt.mean(0) - np.einsum("kij,j->ki", rots, src.mean(0)), found[:, :3, 3]])
     spacing = point_spacing(tgt)
@@ -78,7 +99,7 @@ def pair_poses(case) -> tuple[np.ndarray, np.ndarray, list[dict[str, np.ndarray]
     for Rk, tk in zip(R, t):
         moved, back = src @ Rk.T + tk, (tgt - tk) @ Rk
         (df, it), (db, js) = tree_t.query(moved), tree_s.query(back)
-        dists.append({"df": df / spacing, "db": db / spacing,
+        dists.append({"df": df / spacing, "db": db / spacing, "it": it, "js": js,
                       "pf": np.abs(((moved - tgt[it]) * nt[it]).sum(1)) / spacing,
                       "pb": np.abs(((back - src[js]) * ns[js]).sum(1)) / spacing})
     return R, rotation_errors(R, np.broadcast_to(case.pair.rotation, R.shape)), dists
@@ -92,10 +113,16 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--weights", default="tiny,init:tiny", help="comma-separated weights whose features judge too ('' for none)")
     ap.add_argument("--tolerances", default=str(FIT_TOLERANCE), help="comma-separated fit factors within which the features judge")
+    ap.add_argument("--descriptors", help="weights whose learned descriptors propose poses too and judge by their agreement")
     a = ap.parse_args()
+    describe = None
+    if a.descriptors:
+        model = load_model(a.descriptors)
+        dtype = torch.float32 if model.trained else torch.float64
+        describe = learned_describer(model.to(dtype).eval(), dtype)
     defaults.PRUNE_AFTER = defaults.POLISH_STEPS  # never pruned: every criterion sees every pose polished
     cases, label = make_cases(a.suite, (180.0,), limit=a.limit, seed=a.seed, asymmetric=a.asymmetric)
-    pairs = [pair_poses(c) for c in cases]
+    pairs = [pair_poses(c, describe) for c in cases]
     print(f"{a.suite}{' --asymmetric' if a.asymmetric else ''}: {label}; 180°, seed {a.seed}")
     print(f"pairs with any polished pose within 10° of the truth: {sum(e.min() < WRONG_OBJECT_DEG for _, e, _ in pairs)} of {len(pairs)}")
     print("\n| criterion | recall@5° of its first pose | median error (°) |\n|---|---|---|")
@@ -107,6 +134,15 @@ def main() -> None:
     for tol in map(float, a.tolerances.split(",")):  # the ceiling of any judge among those poses
         best = [e[s <= tol * s.min()].min() for (_, e, _), s in zip(pairs, fits)]
         print(f"| a perfect judge among poses fitting within {tol}× the best | {np.mean(np.array(best) < 5):.2f} | {np.median(best):.1f} |")
+    if describe is not None:
+        descs = [describe(c.pair.source, c.pair.target) for c in cases]
+        for tol in (None, *map(float, a.tolerances.split(","))):
+            picked = []
+            for (_, e, ds), s, desc in zip(pairs, fits, descs):
+                agree = np.array([agreement(d, desc) for d in ds])
+                picked.append(e[int(np.argmin(np.where(s > (tol or np.inf) * s.min(), np.inf, agree)))])
+            name = f"`{a.descriptors}` descriptors' agreement" + (f" among poses fitting within {tol}× the best" if tol else " alone")
+            print(f"| {name} | {np.mean(np.array(picked) < 5):.2f} | {np.median(picked):.1f} |")
     for weights in filter(None, a.weights.split(",")):
         model = load_model(weights).double().eval()
         residuals = [feature_residuals(model, case, R) for case, (R, _, _) in zip(cases, pairs)]

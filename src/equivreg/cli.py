@@ -144,7 +144,7 @@ def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparser
                      "points of each cloud before they are compared, and where both inputs have more than "
                      f"{defaults.FINISH_POINTS} points (scans given whole) the kept pose refined by point-to-plane ICP on every point "
                      f"(up to {defaults.ICP_POINTS}); icp: instead point-to-plane ICP (small_gicp) from the "
-                     f"{defaults.ICP_POSES} best distinct polished poses on up to {defaults.DESCRIPTOR_POINTS} points of each cloud (or --points), "
+                     f"{defaults.ICP_POSES} best distinct polished poses ({defaults.DENSE_ICP_POSES} for scans given whole) on up to {defaults.DESCRIPTOR_POINTS} points of each cloud (or --points), "
                      f"the best refined one kept and refined again on every point (up to {defaults.ICP_POINTS}) "
                      "(better on scene scans, not on resampled shapes); none: the closed-form hypotheses as they are")
     _add_model_options(reg)

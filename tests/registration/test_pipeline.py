@@ -357,6 +357,23 @@ def test_the_default_finishes_dense_inputs_by_icp_on_every_point():
     assert dense.to_dict()["icp_on_every_point"] is True
 
 
+def test_refine_icp_refines_fewer_poses_of_dense_inputs(monkeypatch):
+    """``refine="icp"`` refines ICP_POSES distinct polished poses, DENSE_ICP_POSES where both inputs have
+    more than FINISH_POINTS (scans given whole)."""
+    from equivreg.registration import defaults, pipeline
+
+    counts = []
+    real = pipeline.refine_icp
+    monkeypatch.setattr(pipeline, "refine_icp", lambda s, t, T, **kw: counts.append(len(T)) or real(s, t, T, **kw))
+    P = asymmetric_cloud(3000, seed=3)
+    Q, _, _ = rotated_copy(P, 180, seed=4)
+    for n in (3000, 800):
+        counts.clear()
+        register(P[:n], Q[:n], model=TINY, refine="icp")
+        assert counts[0] == (defaults.DENSE_ICP_POSES if n > defaults.FINISH_POINTS else defaults.ICP_POSES), (n, counts)
+    assert defaults.DENSE_ICP_POSES < defaults.ICP_POSES
+
+
 def test_the_surface_limit_does_not_depend_on_points():
     """Clouds of 1024 < N <= 4096 points are fitted on every point whether ``points`` is the default or
     ``None``: the same limit applies (the flag must not change with how many points were scored)."""

@@ -12,7 +12,7 @@ __all__ = [
     "SPINS", "SEARCH_BASES", "SEARCH_POOL", "SEARCH_FIT", "FPFH_RADIUS", "FPFH_NEIGHBOURS", "DESCRIPTOR_POSES",
     "RANSAC_TRIALS", "RANSAC_DRAWS", "EDGE_SIMILARITY", "RANSAC_INLIER", "DESCRIPTOR_POINTS", "DESCRIPTOR_POOL", "SUPPORT_TIE", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "CAP_AFTER",
     "MATCH_CAP", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO", "FIT_FLOOR", "ICP_THRESHOLD",
-    "ICP_MAX_ITERATIONS", "ICP_POSES", "FINISH_POINTS", "ICP_NORMAL_NEIGHBOURS", "ICP_POINTS", "ICP_TRANSLATION_EPS",
+    "ICP_MAX_ITERATIONS", "ICP_POSES", "DENSE_ICP_POSES", "FINISH_POINTS", "ICP_NORMAL_NEIGHBOURS", "ICP_POINTS", "ICP_TRANSLATION_EPS",
     "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE", "RELIABLE_RMSE_SURFACE", "SURFACE_FIT_POINTS",
 ]
 
@@ -107,6 +107,10 @@ ICP_MAX_ITERATIONS = 50
 #: apart, or moving the source's centroid ``ICP_THRESHOLD`` spacings apart; every one cost 76 s on a
 #: 3DMatch pair of 19k points; the kept pose was always among the best few).
 ICP_POSES = 4
+#: ... and this many where both inputs have more than ``FINISH_POINTS`` (scans given whole): on whole 3DMatch
+#: fragments 2 poses gave the same 40 answers as 4 at 0.82× the time; on the object suites fewer than 4
+#: flipped a resampled pair and weakened the flag (docs/tuning.md, ``ICP_POSES``).
+DENSE_ICP_POSES = 2
 #: ... with the target's normals from this many neighbours (small_gicp's default) ...
 ICP_NORMAL_NEIGHBOURS = 20
 #: The default (``refine="fast"``) refines the kept pose by ICP on every point too (coarse to fine, as

@@ -35,7 +35,7 @@ class Refine(str, Enum):
     #: a few point-to-plane steps of every hypothesis on up to ``points`` points; where both inputs have
     #: more than ``FINISH_POINTS``, the kept pose then refined by ICP on every point
     FAST = "fast"
-    #: the polish, then ICP (small_gicp) on every point from the ``ICP_POSES`` best distinct polished poses; the best refined one kept
+    #: the polish, then ICP (small_gicp) on every point from the ``ICP_POSES`` (``DENSE_ICP_POSES`` where both inputs are dense) best distinct polished poses; the best refined one kept
     ICP = "icp"
     #: the closed-form hypotheses as they are, compared with the centroids aligned
     NONE = "none"

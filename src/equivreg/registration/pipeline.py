@@ -83,8 +83,9 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
         icp, finish = _icp(inputs[a], inputs[b], fit_a, fit_b) if dense else (None, None)
         steps = 0 if options.refine is Refine.NONE else defaults.POLISH_STEPS
         propose = _proposer(fit_a, fit_b, options, describe) if found.descriptors else None
+        refined = defaults.DENSE_ICP_POSES if _finished(inputs[a], inputs[b]) else defaults.ICP_POSES
         verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp if options.refine is Refine.ICP else None,
-                          propose=propose, normals=(src.normals, tgt.normals))
+                          propose=propose, normals=(src.normals, tgt.normals), refined_poses=refined)
         if options.refine is Refine.NONE:  # the hypothesis itself, centroids of every point aligned
             R = found.rotations[verified.hypothesis]
             t, global_pose = inputs[b].points.mean(axis=0) - R @ inputs[a].points.mean(axis=0), None

@@ -23,7 +23,8 @@ Proposer = Callable[[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]], Pro
 
 def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, steps: int = defaults.POLISH_STEPS,
            max_points: int = defaults.SCORE_POINTS, refine: Refiner | None = None, widen: np.ndarray | None = None,
-           propose: Proposer | None = None, normals: tuple[np.ndarray | None, np.ndarray | None] | None = None) -> Verified:
+           propose: Proposer | None = None, normals: tuple[np.ndarray | None, np.ndarray | None] | None = None,
+           refined_poses: int = defaults.ICP_POSES) -> Verified:
     """Check the hypotheses ``rotations`` ``[K, 3, 3]`` (centroids aligned) on two clouds and keep the best.
 
     With ``steps > 0`` every hypothesis is first refined by :func:`~equivreg.registration.refine.polish`
@@ -40,7 +41,7 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     polished (and refined) poses compete on fit (:func:`~equivreg.registration.rank`); one marked
     ``capped`` has its poses polished within ``MATCH_CAP`` from the first step (they start on the overlap).
     ``refine`` (with ``steps > 0``; e.g. ICP on the whole clouds) refines the kept and the next best
-    distinct polished poses (``ICP_POSES`` in all) further, and the best of those is kept — its
+    distinct polished poses (``refined_poses`` in all) further, and the best of those is kept — its
     runner-up judged among them too (on a 3DMatch pair the polished pose fitted
     the 1024 scored points better at 7.4° off than ICP's on all 19k at 1.5°). Clouds larger
     than ``max_points`` are used at every ``⌈N / max_points⌉``-th point. ``normals``: of each cloud,
@@ -103,7 +104,7 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
             ranked = ranking(R, t, refined)
     origin = np.arange(len(R))
     if refine is not None:
-        top = _best_distinct(ranked, src.mean(axis=0), defaults.ICP_POSES, defaults.ICP_THRESHOLD * spacing)
+        top = _best_distinct(ranked, src.mean(axis=0), refined_poses, defaults.ICP_THRESHOLD * spacing)
         after = refine(poses(R[top], t[top]))  # on denser clouds: judged among themselves, not against
         R, t, origin = after[:, :3, :3], after[:, :3, 3], top  # poses that fit only the scored subsample better
         ranked = ranking(R, t, None)
