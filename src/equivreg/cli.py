@@ -95,8 +95,8 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
                    "one density on both sides (default: on)")
     p.add_argument("--descriptors", choices=("auto", "fpfh", "learned"), default="auto",
                    help="the local descriptors whose matches propose poses when the fit is poor (partial views): "
-                   "learned, the model's per-point descriptors (weights that have them, e.g. the default); fpfh, "
-                   "FPFH (Open3D); auto (default): learned where the weights have them, else fpfh")
+                   "learned, the model's per-point descriptors (trained weights that have them; init: weights carry "
+                   "untrained ones); fpfh, FPFH (Open3D); auto (default): learned where trained weights have them, else fpfh")
     p.add_argument("--align", choices=("verify", "features", "axes", "search"), default="verify",
                    help="verify (default): the feature rotation and the principal-axes rotations, the one that fits "
                    f"best wins (see --refine), and when even its fit is poor (partial scans) FPFH-RANSAC poses too; search: those and {SEARCH_SET} more spread over all rotations, for partial "

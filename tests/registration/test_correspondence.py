@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from equivreg.models import load_model
 from equivreg.cloud import estimate_normals, point_spacing
 from equivreg.registration import Proposal, defaults, descriptor_matches, descriptor_proposal, fpfh, pipeline, rank, verify
 from equivreg.registration.encode import described_on
@@ -91,8 +92,13 @@ def test_dense_inputs_are_described_on_more_points_and_decided_by_support(monkey
     monkeypatch.setattr(defaults, "SEARCH_FIT", -1.0)  # always widen
     pipeline.register(big, big[::-1] + 1.0, model="init:tiny", points=256, descriptors="fpfh")
     pipeline.register(small, small[::-1] + 1.0, model="init:tiny", points=800, descriptors="fpfh")
-    pipeline.register(big, big[::-1] + 1.0, model="init:tiny", points=256)  # auto: the model's own descriptors
-    assert seen == [("support", defaults.DESCRIPTOR_POINTS, defaults.DESCRIPTOR_POINTS), ("poses", 800, 800), ("poses", 256, 256)]
+    pipeline.register(big, big[::-1] + 1.0, model="init:tiny", points=256)  # auto: FPFH for untrained weights
+    pipeline.register(big, big[::-1] + 1.0, model="init:tiny", points=256, descriptors="learned")
+    trained = load_model("init:tiny")
+    trained.trained = True  # as if trained: auto takes its own descriptors
+    pipeline.register(big, big[::-1] + 1.0, model=trained, points=256)
+    points = defaults.DESCRIPTOR_POINTS
+    assert seen == [("support", points, points), ("poses", 800, 800), ("support", points, points), ("poses", 256, 256), ("poses", 256, 256)]
 
 
 def test_descriptor_proposal_poses_are_descriptor_poses():

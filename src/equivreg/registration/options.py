@@ -59,7 +59,7 @@ class Precision(str, Enum):
 class Descriptors(str, Enum):
     """Which local descriptors propose poses when the hypotheses fit poorly (a partial view)."""
 
-    #: the model's learned per-point descriptors where it has them, else FPFH
+    #: the model's learned per-point descriptors where it has trained ones, else FPFH
     AUTO = "auto"
     #: FPFH (Rusu et al. 2009, through Open3D) on the denser of the scored and the fit's samples
     FPFH = "fpfh"

@@ -50,7 +50,9 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     min_points = model.encoder_config.k + 1
     if options.descriptors is Descriptors.LEARNED and model.local is None:
         raise InputError(f"descriptors='learned': model {model.name!r} has no local descriptor network (use 'fpfh' or 'auto')")
-    describe = learned_describer(model, dtype) if model.local is not None and options.descriptors is not Descriptors.FPFH else None
+    # auto: a trained model's own descriptors; untrained ones match worse than FPFH (docs/training.md, recipe K)
+    learned = options.descriptors is Descriptors.LEARNED or (options.descriptors is Descriptors.AUTO and model.local is not None and model.trained)
+    describe = learned_describer(model, dtype) if learned else None
     if options.points is not None and options.points < min_points:
         raise InputError(f"points must be at least {min_points} for model {model.name!r} (its neighbours k + 1), got {options.points}")
     start = time.perf_counter()
