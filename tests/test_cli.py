@@ -166,17 +166,25 @@ def test_usage_errors_exit_2(tmp_path, capsys):
         (["register", "--pairs", str(tmp_path / "none.csv")], "no such file"),
         (["register", str(good), str(good), "--pairs", "x.csv"], "not both"),
         (["register", str(good), str(good), "--weights", "nonsense"], "unknown weights"),
+        (["register", str(good), str(good), "--weights", "tiny", "--descriptors", "learned"], "no local descriptor network"),
     ]:
         code, _, err = run(capsys, *argv)
         assert code == 2 and message in err, (argv, err)
     (tmp_path / "bad.csv").write_text("a,b\nx,y\n")
     code, _, err = run(capsys, "register", "--pairs", str(tmp_path / "bad.csv"))
     assert code == 2 and "columns 'source' and 'target'" in err
-    for argv in (["--points", "many"], ["--points", "-3"], ["--seed", "-1"], ["--votes", "0"], ["--batch", "0"]):
+    for argv in (["--points", "many"], ["--points", "-3"], ["--seed", "-1"], ["--votes", "0"], ["--batch", "0"], ["--descriptors", "shot"]):
         with pytest.raises(SystemExit) as info:  # argparse: usage and one error line, exit 2
             main(["register", str(good), str(good), *argv])
         assert info.value.code == 2
         assert "Traceback" not in capsys.readouterr().err
+
+
+def test_register_takes_the_descriptor_choice(tmp_path, capsys):
+    good, _ = bad_inputs(tmp_path)
+    for choice in ("learned", "fpfh", "auto"):  # init: weights carry untrained learned descriptors
+        code, out, err = run(capsys, "register", str(good), str(good), "--weights", "init:tiny", "--descriptors", choice, "--json")
+        assert code == 0 and json.loads(out)["fitness"] > 0.99, (choice, err)
 
 
 def test_demo_runs(capsys):
