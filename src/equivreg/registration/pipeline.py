@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ..cloud import principal_frames
+from ..cloud import normalize_cloud, principal_frames
 from ..errors import InputError
 from ..models import EquivRegModel, load_model
 from . import defaults
@@ -137,11 +137,10 @@ def learned_describer(model: EquivRegModel, dtype: torch.dtype) -> Describer:
     device = next(model.parameters()).device
 
     def describe(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        centred = [c - c.mean(axis=0) for c in (source, target)]
-        scale = 2.0 * float(np.sqrt((centred[1] ** 2).sum(axis=1).mean()))
+        normalised, _, scale = normalize_cloud(target)
         with torch.no_grad():
-            return tuple(model.describe(torch.from_numpy(c / max(scale, 1e-300)).to(device, dtype)[None])[0].to("cpu", torch.float64).numpy()
-                         for c in centred)
+            return tuple(model.describe(torch.from_numpy(c).to(device, dtype)[None])[0].to("cpu", torch.float64).numpy()
+                         for c in ((source - source.mean(axis=0)) / scale, normalised))
 
     return describe
 

@@ -143,7 +143,7 @@ MATCH_ANCHORS = 256
 
 
 def descriptor_loss(d_source: torch.Tensor, d_target: torch.Tensor, source_in_target: torch.Tensor,
-                    target_points: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                    target_points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """InfoNCE of per-point descriptors: for up to ``MATCH_ANCHORS`` source points that the truth puts within
     ``MATCH_POSITIVE`` of a target point, the cross-entropy of that point among every target point farther
     than ``MATCH_NEGATIVE`` (cosine similarities over ``MATCH_TEMPERATURE``). Returns the loss (mean over
@@ -165,7 +165,7 @@ def descriptor_loss(d_source: torch.Tensor, d_target: torch.Tensor, source_in_ta
         seen = torch.nonzero(nearest < MATCH_POSITIVE).squeeze(1)
         if len(seen) < 8:
             continue
-        anchors = seen[torch.randperm(len(seen), generator=generator, device=seen.device)[:MATCH_ANCHORS]]
+        anchors = seen[torch.randperm(len(seen), device=seen.device)[:MATCH_ANCHORS]]
         logits = ds[anchors] @ dt.T / MATCH_TEMPERATURE  # [A, M]
         ignored = dist[anchors] < MATCH_NEGATIVE
         ignored[torch.arange(len(anchors)), match[anchors]] = False

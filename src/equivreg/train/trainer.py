@@ -142,8 +142,10 @@ def _descriptor_terms(model: EquivRegModel, batch: dict[str, torch.Tensor]) -> t
     ``register`` describes a pair at one scale), the source moved into the target's frame by the truth."""
     s_s, s_t = batch["source_scale"][:, None, None], batch["target_scale"][:, None, None]
     source, target = batch["source_points"], batch["target_points"] * (s_t / s_s)
-    d = model.describe(torch.cat([source, target]) if source.shape[1] == target.shape[1] else source)
-    d_s, d_t = (d[: len(source)], d[len(source) :]) if source.shape[1] == target.shape[1] else (d, model.describe(target))
+    if source.shape[1] == target.shape[1]:  # one forward for both
+        d_s, d_t = model.describe(torch.cat([source, target])).split(len(source))
+    else:
+        d_s, d_t = model.describe(source), model.describe(target)
     moved = ((source * s_s + batch["source_centroid"][:, None]) @ batch["rotation"].transpose(1, 2) - batch["target_centroid"][:, None]) / s_s
     return descriptor_loss(d_s, d_t, moved, target)
 
