@@ -97,8 +97,13 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
                    help="the local descriptors whose matches propose poses when the fit is poor (partial views): "
                    "learned, the model's per-point descriptors (trained weights that have them; init: weights carry "
                    "untrained ones); fpfh, FPFH (Open3D); auto (default): learned where trained weights have them, else fpfh")
+    p.add_argument("--features", choices=("auto", "always"), default="auto",
+                   help="for which pairs the learned features are computed (the encoder is most of the default's time): "
+                   "auto (default), where the hypotheses need them (--align features or axes; with verify or search, "
+                   f"pairs whose principal frames are ill-defined: two variances within {defaults.SPIN_GAP:.0%}%); always, every "
+                   "pair (the feature rotation always a hypothesis, the feature diagnostics always printed)")
     p.add_argument("--align", choices=("verify", "features", "axes", "search"), default="verify",
-                   help="verify (default): the feature rotation and the principal-axes rotations, the one that fits "
+                   help="verify (default): the feature rotation (see --features) and the principal-axes rotations, the one that fits "
                    f"best wins (see --refine), and when even its fit is poor (partial scans) FPFH-RANSAC poses too; search: those and {SEARCH_SET} more spread over all rotations, for partial "
                    "scans where FPFH finds no matches (slower; on a poor fit both add FPFH-RANSAC poses); features: the paper's closed form (Kabsch on the learned "
                    "features); axes: principal axes with signs chosen by the features (features where two variances of a cloud "
@@ -118,7 +123,8 @@ def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparser
         epilog="JSON keys: source, target, rotation (3x3, row-major, target ≈ R·source), translation, "
         "transformation (4x4, row-major), quaternion (w, x, y, z), fitness (fraction of source points within inlier_threshold "
         "of the target after the transform, as Open3D's), inlier_rmse, feature_conditioning (of the learned features; not a "
-        "confidence), residual, singular_values, seconds, points, hypothesis (features, axes, search or descriptors: "
+        "confidence), residual, singular_values (these three null where the features were not computed: see --features), "
+        "encoded (whether they were), seconds, points, hypothesis (features, axes, search or descriptors: "
         "which hypothesis --align kept), fit (its trimmed mean point-to-plane distance, input units; nearest-neighbour "
         f"distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least {defaults.DISTINCT_DEG:g} deg "
         "away, or null when no other pose came close enough to be refined to the end: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (the runner-up fits "
@@ -213,12 +219,12 @@ def _benchmark_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparse
     bench.add_argument("suite", help="a suite name, speed, or all")
     bench.add_argument("--methods", help="comma-separated (default: every method below but the ablation's; equivreg(search) only on the scan suites and speed): equivreg, equivreg+icp, equivreg(verify), equivreg(features), "
                        "equivreg(axes), icp, icp-plane, fpfh-ransac, fgr, fpfh-ransac+icp, fpfh-ransac-5cm+icp (metric scans), pca. equivreg is register's default "
-                       "(feature and principal-axes hypotheses, polished and verified; FPFH-RANSAC poses too when the fit is poor), equivreg+icp with --refine icp (the best "
+                       "(principal-axes hypotheses and, where the axes are ill-defined, the feature rotation, polished and verified; FPFH-RANSAC poses too when the fit is poor), equivreg+icp with --refine icp (the best "
                        f"{defaults.ICP_POSES} distinct poses refined by point-to-plane ICP, the best then on up to {defaults.ICP_POINTS} points), "
                        f"equivreg(search) with {SEARCH_SET} more hypotheses spread over all rotations (default on the scan suites and speed); "
                        "unrefined closed forms: equivreg(verify) the same hypotheses, equivreg(features) the paper's method alone, "
                        "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball)/(kernel) the ablation's neighbourhoods on the same weights; equivreg(compiled) the default with --compile (its compilation inside the timings); "
-                       "equivreg(fpfh) / equivreg(learned) the default with --descriptors fpfh / learned; "
+                       "equivreg(fpfh) / equivreg(learned) the default with --descriptors fpfh / learned; equivreg(always) with --features always; "
                        "equivreg@WEIGHTS runs with other weights (e.g. equivreg@tiny-7scenes)")
     bench.add_argument("--angles", default="0,30,60,90,120,150,180", help="max initial angles (default 0,30,...,180)")
     bench.add_argument("--limit", type=_int_at_least(1), help="shapes / meshes / frames / fragment pairs per suite (7scenes-partial: frame pairs per gap; evenly spread; "
@@ -323,7 +329,10 @@ def _print_text(res) -> None:  # noqa: ANN001
     if d.runner_up is not None:
         print(f"runner-up pose: {d.runner_up.angle_deg:.1f} deg away, fit ratio {d.runner_up.fit_ratio:.3f} (1 = fits as well)")
     print(f"reliable: {'yes' if res.reliable else 'NO (ambiguous, little overlap or a loose fit: look at it)'}")
-    print(f"features: conditioning {res.feature_conditioning:.3f}, residual {res.residual:.2e}")
+    if d.encoded:
+        print(f"features: conditioning {res.feature_conditioning:.3f}, residual {res.residual:.2e}")
+    else:
+        print("features: not computed (the principal frames were well defined; --features always computes them)")
 
 
 def _print_pair_line(res) -> None:  # noqa: ANN001
@@ -380,7 +389,7 @@ def _check_output(args: argparse.Namespace) -> None:
 def _registration_options(args: argparse.Namespace) -> dict:
     return {"points": args.points or None, "sampling": args.sampling, "seed": args.seed, "refine": args.refine,
             "votes": args.votes, "match_points": args.match_points, "align": args.align, "device": args.device,
-            "compile": args.compile, "descriptors": args.descriptors}
+            "compile": args.compile, "descriptors": args.descriptors, "features": args.features}
 
 
 def _cmd_register(args: argparse.Namespace) -> int:

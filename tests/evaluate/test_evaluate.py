@@ -176,6 +176,24 @@ def test_method_variants():
             benchmark._method_opts(bad, "init:tiny", 0)
 
 
+def test_every_variant_reaches_register_many(monkeypatch):
+    """equivreg(VARIANT)'s options are register_many's: none is dropped on the way (equivreg(compiled),
+    (fpfh), (learned) and (always) once ran the default)."""
+    from equivreg.evaluate import benchmark, methods
+    from equivreg.registration import RegistrationOptions
+
+    seen = []
+    monkeypatch.setattr("equivreg.registration.register_many", lambda pairs, model=None, **kw: seen.append(kw) or [])
+    for variant, expected in benchmark._VARIANTS.items():
+        name, opts = benchmark._method_opts(f"equivreg({variant})", "init:tiny", 3)
+        methods.METHODS[name].run([], opts)
+        wanted = {k: v for k, v in expected.items() if k not in ("radius", "ball")}
+        assert {k: seen[-1][k] for k in wanted} == wanted and seen[-1]["seed"] == 3, variant
+        RegistrationOptions(**seen[-1])  # every one an option
+    methods.METHODS["equivreg+icp"].run([], benchmark._method_opts("equivreg+icp(always)", "init:tiny", 0)[1])
+    assert seen[-1]["refine"] == "icp" and seen[-1]["features"] == "always"
+
+
 def test_the_flag_rates_count_wrong_results_by_the_kind_of_data():
     """Objects: wrong beyond 10°; scans (metres): beyond 15° or 0.3 m."""
     from equivreg.evaluate.benchmark import Case, _wrong

@@ -1,12 +1,16 @@
+import json
+
 import numpy as np
 import pytest
 import torch
 
 import equivreg
 from equivreg import InputError, RegistrationResult, register, register_many
+from equivreg.cloud import principal_frames
 from equivreg.data import procedural_points
 from equivreg.demo import DEMO_ANGLES
 from equivreg.geometry import matrix_to_quaternion, random_rotation, rotation_error_deg
+from equivreg.registration import frames_spun
 
 from ..conftest import asymmetric_cloud
 
@@ -69,7 +73,7 @@ def test_fit_of_a_dense_pair_is_measured_on_its_dense_samples():
 
     P = asymmetric_cloud(6000, seed=3)
     Q, R, _ = rotated_copy(P, 90, seed=4)
-    res = register(P, Q, model=TINY, points=256)
+    res = register(P, Q, model=TINY, points=256, features="always")
     dense = described_on(Cloud(Q, None), Sampling.FPS, 0).points
     assert len(dense) == defaults.DESCRIPTOR_POINTS
     assert res.inlier_threshold == pytest.approx(defaults.INLIER_THRESHOLD * point_spacing(dense))
@@ -109,8 +113,32 @@ def test_result_object():
     d = res.to_dict()
     assert set(d) >= {"source", "target", "transformation", "rotation", "translation", "quaternion", "fitness", "inlier_rmse", "seconds"}
     assert d["source"] == "source" and d["target"] == "target" and np.allclose(d["transformation"], res.transformation)
-    assert 0.0 < res.feature_conditioning <= 1.0 and res.residual < 1e-8 and res.seconds > 0
-    assert res.fitness == 1.0 and res.inlier_rmse < 1e-6 and res.inlier_threshold > 0  # a rotated copy overlaps whole
+    assert res.seconds > 0 and res.fitness == 1.0 and res.inlier_rmse < 1e-6 and res.inlier_threshold > 0  # a rotated copy overlaps whole
+    # well-defined principal frames: the features are not computed, and the result says so
+    assert not res.diagnostics.encoded and res.feature_conditioning is None and res.residual is None and res.singular_values is None
+    assert d["encoded"] is False and d["singular_values"] is None and json.loads(json.dumps(d))["residual"] is None
+    always = register(P, Q, model=TINY, features="always")
+    assert always.diagnostics.encoded and 0.0 < always.feature_conditioning <= 1.0 and always.residual < 1e-8
+    assert always.to_dict()["encoded"] is True and len(always.to_dict()["singular_values"]) == 3
+    assert err_deg(always.rotation, R) < 1e-6
+
+
+def test_features_computed_for_the_pairs_whose_frames_are_spun():
+    """Features auto: the encoder runs for the pairs that need it (spun frames; align features / axes),
+    and a pair's answer does not depend on which other pairs were encoded with it."""
+    P, round_ = asymmetric_cloud(300, seed=1), np.random.default_rng(2).normal(size=(300, 3)) * [1.0, 1.0, 0.4]
+    round_[:, 0] += 0.5 * round_[:, 2] ** 2  # two near-equal variances, no symmetry
+    assert frames_spun(principal_frames(round_)[0], principal_frames(round_)[0]) and not frames_spun(principal_frames(P)[0], principal_frames(P)[0])
+    Q, R, _ = rotated_copy(P, 150, seed=5)
+    Q2, R2, _ = rotated_copy(round_, 150, seed=6)
+    batch = register_many([(P, Q), (round_, Q2)], model=TINY)
+    assert [r.diagnostics.encoded for r in batch] == [False, True]
+    assert err_deg(batch[0].rotation, R) < 1e-6 and err_deg(batch[1].rotation, R2) < 1e-6
+    assert np.allclose(batch[1].rotation, register(round_, Q2, model=TINY).rotation, atol=1e-12)
+    for align in ("features", "axes"):
+        assert register(P, Q, model=TINY, align=align, refine="none").diagnostics.encoded
+    with pytest.raises(InputError, match="features must be one of"):
+        register(P, Q, model=TINY, features="never")
 
 
 def test_accepts_numpy_torch_open3d_and_paths(tmp_path):
@@ -153,7 +181,7 @@ def test_symmetric_shapes_get_low_feature_conditioning():
     Q, _, _ = rotated_copy(prism, 180, seed=7)
     symmetric = register(prism, Q, model=TINY, points=None)
     P = asymmetric_cloud(192)
-    asym = register(P, rotated_copy(P, 180, seed=8)[0], model=TINY)
+    asym = register(P, rotated_copy(P, 180, seed=8)[0], model=TINY, features="always")
     assert symmetric.feature_conditioning < 1e-3 < 0.05 < asym.feature_conditioning
 
 
@@ -255,7 +283,7 @@ def test_public_api_surface():
 def test_votes_average_subset_features():
     P = procedural_points("mug", seed=2, n=3000)
     Q, R, _ = rotated_copy(P, 180, seed=3)
-    one = register(P, Q, model=TINY, points=256)
+    one = register(P, Q, model=TINY, points=256, features="always")
     assert err_deg(one.rotation, R) < 1e-6 and one.diagnostics.votes == (1, 1)
     many = register(P, Q, model=TINY, points=256, votes=4, align="features")
     again = register(P, Q, model=TINY, points=256, votes=4, align="features")
@@ -399,10 +427,10 @@ def test_compile_gives_the_same_answers(monkeypatch):
     model = load_model("tiny")
     P = asymmetric_cloud(300, seed=2)
     Q, _, _ = rotated_copy(P, 120, seed=4)
-    plain = register(P, Q, model=model, points=256)
+    plain = register(P, Q, model=model, points=256, features="always")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        fast = register(P, Q, model=model, points=256, compile=True)
+        fast = register(P, Q, model=model, points=256, compile=True, features="always")
     if any("torch.compile failed" in str(w.message) for w in caught):
         pytest.skip(f"torch.compile cannot compile here: {caught[0].message}")
     assert len(encode._COMPILED) == 1 and encode._COMPILED[0] is not type(model).encode  # compiled, not fallen back
@@ -424,13 +452,13 @@ def test_compile_falls_back_with_a_warning(monkeypatch):
     monkeypatch.setattr(torch, "compile", broken)
     P = asymmetric_cloud(300, seed=2)
     Q, _, _ = rotated_copy(P, 120, seed=4)
-    plain = register(P, Q, model=TINY, points=256)
+    plain = register(P, Q, model=TINY, points=256, features="always")
     with pytest.warns(RuntimeWarning, match="torch.compile failed .*no C\\+\\+ compiler found\\); encoding without it"):
-        fallback = register(P, Q, model=TINY, points=256, compile=True)
+        fallback = register(P, Q, model=TINY, points=256, compile=True, features="always")
     assert np.allclose(fallback.transformation, plain.transformation)
     with warnings.catch_warnings():  # not tried again: no second warning
         warnings.filterwarnings("error", message="compile=True")
-        register(P, Q, model=TINY, points=256, compile=True)
+        register(P, Q, model=TINY, points=256, compile=True, features="always")
     with pytest.raises(InputError, match="compile must be True or False"):
         register(P, Q, model=TINY, compile="no")
 

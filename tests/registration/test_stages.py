@@ -141,8 +141,8 @@ def test_a_poor_fit_widens_to_descriptor_poses_that_find_a_partial_overlap(monke
     for kwargs in ({"refine": "none"}, {"align": "features"}, {"align": "axes"}):  # only refined verify widens
         assert not register(src, tgt, model="init:tiny", **kwargs).diagnostics.searched
     assert register(src, tgt, model="init:tiny").to_dict()["searched"] is True
-    monkeypatch.setattr(defaults, "SEARCH_FIT", np.inf)  # never widen: the frames alone keep a pose 130° off
-    frames = register(src, tgt, model="init:tiny")
+    monkeypatch.setattr(defaults, "SEARCH_FIT", np.inf)  # never widen: the frames and features keep a pose 130° off
+    frames = register(src, tgt, model="init:tiny", features="always")
     assert not frames.diagnostics.searched and _err(frames.rotation, R) > 30.0
 
 

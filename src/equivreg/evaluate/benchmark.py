@@ -389,9 +389,10 @@ _VARIANTS = {
     "axes": {"align": "axes", "refine": "none"},
     "verify": {"align": "verify", "refine": "none"},
     "search": {"align": "search"},  # refined (fast), like equivreg
-    "compiled": {"compile": True},
+    "compiled": {"compile": True},  # the default with torch.compile of the encoder (its compilation timed too)
     "fpfh": {"descriptors": "fpfh"},  # the default, FPFH proposing on a poor fit even where the model has learned descriptors
-    "learned": {"descriptors": "learned"},  # the default, the model's learned descriptors proposing  # the default with torch.compile of the encoder (its compilation timed too)
+    "learned": {"descriptors": "learned"},  # the default, the model's learned descriptors proposing
+    "always": {"features": "always"},  # the default with the features (and their hypothesis) for every pair
 }
 
 

@@ -184,8 +184,8 @@ def pca(source: np.ndarray, target: np.ndarray) -> np.ndarray:
 def _equivreg(pairs: Sequence[Pair], opts: dict) -> Estimates:
     from ..registration import register_many
 
-    results = register_many(list(pairs), model=opts.get("model"), points=opts.get("points", 1024), seed=opts.get("seed", 0),
-                            align=opts.get("align", "verify"), refine=opts.get("refine", "fast"))
+    options = {k: v for k, v in opts.items() if k != "model"}  # any RegistrationOptions field (a variant's)
+    results = register_many(list(pairs), model=opts.get("model"), **({"points": 1024} | options))
     return Estimates([r.transformation for r in results], [r.reliable for r in results])
 
 

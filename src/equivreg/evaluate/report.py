@@ -219,9 +219,9 @@ def plot_example(suite: str, path: str | Path, *, weights: str | None = None, da
 
 #: What the equivreg rows are (the baselines' parameters are in ``equivreg/evaluate/methods.py``).
 METHODS_NOTE = (
-    "`equivreg` is `register`'s default (`--align verify --refine fast`): the learned-feature rotation and the rotations "
-    "between the principal frames (four sign choices of the axes, or 24 turns about the third axis where two variances "
-    "are within 20 %), each polished by five point-to-plane ICP steps on up to 1024 points of each cloud, "
+    "`equivreg` is `register`'s default (`--align verify --refine fast`): the rotations between the principal frames "
+    "(four sign choices of the axes, or, where two variances are within 20 %, 24 turns about the third axis and the "
+    "learned-feature rotation: the encoder runs for those pairs only, `--features auto`), each polished by five point-to-plane ICP steps on up to 1024 points of each cloud, "
     "widened by up to 32 FPFH-RANSAC poses when even the best fit is poor (over 0.6 of the "
     "target's point spacings), the best fit kept; `equivreg+icp` refines the 4 best distinct polished poses by "
     "point-to-plane ICP (small_gicp) on every point and keeps the best of them; `equivreg(search)` always adds 128 hypotheses spread over all rotations (`--align search`, on the "

@@ -28,11 +28,11 @@ from . import defaults  # plain constants: importing them loads neither torch no
 _LAZY = {
     "Evaluation": ".evaluation", "evaluate": ".evaluation",
     "Hypotheses": ".hypotheses", "feature_signed_axes": ".hypotheses", "frame_rotations": ".hypotheses",
-    "pair_hypotheses": ".hypotheses", "search_rotations": ".hypotheses",
+    "frames_spun": ".hypotheses", "pair_hypotheses": ".hypotheses", "search_rotations": ".hypotheses",
     "descriptor_poses": ".correspondence", "descriptor_matches": ".correspondence", "descriptor_proposal": ".correspondence",
     "fpfh": ".correspondence", "Matches": ".correspondence", "Proposal": ".correspondence", "Proposer": ".verification",
     "Cloud": ".inputs", "CloudLike": ".inputs", "as_cloud": ".inputs", "as_points": ".inputs",
-    "Align": ".options", "Precision": ".options", "Refine": ".options", "RegistrationOptions": ".options", "Sampling": ".options",
+    "Align": ".options", "Descriptors": ".options", "Features": ".options", "Precision": ".options", "Refine": ".options", "RegistrationOptions": ".options", "Sampling": ".options",
     "register": ".pipeline", "register_many": ".pipeline",
     "icp": ".refine", "polish": ".refine", "refine_icp": ".refine",
     "Diagnostics": ".result", "RegistrationResult": ".result", "RunnerUp": ".result",
@@ -41,11 +41,11 @@ _LAZY = {
 }
 
 __all__ = [
-    "Align", "Cloud", "CloudLike", "Diagnostics", "Evaluation", "Hypotheses", "Matches", "Precision", "Proposal", "Proposer", "Refine",
-    "RegistrationOptions", "RegistrationResult", "RunnerUp", "Sampling", "Verified", "alignment_score", "as_cloud",
-    "as_points", "defaults", "descriptor_matches", "descriptor_poses", "descriptor_proposal", "evaluate", "fpfh", "feature_signed_axes", "frame_rotations",
-    "icp", "polish", "pair_hypotheses", "rank", "refine_icp", "register", "register_many", "search_rotations",
-    "select", "verify",
+    "Align", "Cloud", "CloudLike", "Descriptors", "Diagnostics", "Evaluation", "Features", "Hypotheses", "Matches",
+    "Precision", "Proposal", "Proposer", "Refine", "RegistrationOptions", "RegistrationResult", "RunnerUp", "Sampling",
+    "Verified", "alignment_score", "as_cloud", "as_points", "defaults", "descriptor_matches", "descriptor_poses",
+    "descriptor_proposal", "evaluate", "fpfh", "feature_signed_axes", "frame_rotations", "frames_spun", "icp", "polish",
+    "pair_hypotheses", "rank", "refine_icp", "register", "register_many", "search_rotations", "select", "verify",
 ]
 
 __getattr__, __dir__ = lazy_attributes(__name__, globals(), _LAZY)

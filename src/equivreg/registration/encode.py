@@ -12,6 +12,7 @@ import warnings
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -24,7 +25,7 @@ from . import defaults
 from .inputs import Cloud
 from .options import RegistrationOptions, Sampling
 
-__all__ = ["Sampled", "sample", "encode", "described_on"]
+__all__ = ["Sampled", "sample", "encode", "described_on", "PairFeatures", "encode_pairs"]
 
 
 @dataclass(frozen=True)
@@ -138,6 +139,31 @@ def encode(model: EquivRegModel, clouds: list[list[np.ndarray]], options: Regist
                     sums[slot] = qk if sums[slot] is None else sums[slot] + qk
                 bar.update(len(chunk))
     return [total / len(subs) for total, subs in zip(sums, clouds)]
+
+
+class PairFeatures(NamedTuple):
+    """A pair's learned features and the paper's closed form on them (float64 numpy)."""
+
+    source: np.ndarray  # [C, 3]
+    target: np.ndarray  # [C, 3]
+    rotation: np.ndarray  # [3, 3] Kabsch of the features: target ≈ source @ rotation.T
+    singular_values: np.ndarray  # [3] of their cross-covariance, descending
+
+
+def encode_pairs(model: EquivRegModel, sampled: Sampled, pairs: list[int], options: RegistrationOptions, dtype: torch.dtype,
+                 *, progress: bool = False) -> dict[int, PairFeatures]:
+    """The features of the ``pairs`` (indices into ``sampled.pair_slots``): each of their slots
+    encoded once (:func:`encode`), each pair's rotation by the model's alignment."""
+    slots = sorted({s for i in pairs for s in sampled.pair_slots[i]})
+    if not slots:
+        return {}
+    q = dict(zip(slots, encode(model, [sampled.clouds[s] for s in slots], options, dtype, progress=progress)))
+    q_src = torch.stack([q[sampled.pair_slots[i][0]] for i in pairs])  # [P, C, 3]
+    q_tgt = torch.stack([q[sampled.pair_slots[i][1]] for i in pairs])
+    with torch.no_grad():
+        alignment = model.align(q_src, q_tgt)
+    return {i: PairFeatures(q_src[k].numpy(), q_tgt[k].numpy(), alignment.rotation[k].numpy(), alignment.singular_values[k].numpy())
+            for k, i in enumerate(pairs)}
 
 
 _COMPILED: list[Callable[[EquivRegModel, torch.Tensor], torch.Tensor]] = []  # EquivRegModel.encode, compiled once

@@ -6,7 +6,7 @@ second moments give another equivariant frame — its principal axes (:func:`~eq
 defined only up to the signs of its axes and only where the variances differ. Here:
 
 * :func:`axes_rotations` — the four rotations that map the source's axes onto the target's;
-* :func:`frame_rotations` — those, or, where two variances are close, the frame spun about its third axis;
+* :func:`frame_rotations` — those, or, where two variances are close (:func:`frames_spun`), the frame spun about its third axis;
 * :func:`search_rotations` — 128 rotations between the frames spread over all rotations;
 * :func:`feature_signed_axes` — the one of the four that best agrees with the features;
 * :func:`pair_hypotheses` — one pair's hypotheses for an :class:`~equivreg.registration.Align` mode.
@@ -27,7 +27,7 @@ from ..cloud import principal_frames, relative_gap, variance_gaps
 from . import defaults
 from .options import Align
 
-__all__ = ["Hypotheses", "axes_rotations", "frame_rotations", "search_rotations", "feature_signed_axes", "pair_hypotheses"]
+__all__ = ["Hypotheses", "axes_rotations", "frames_spun", "frame_rotations", "search_rotations", "feature_signed_axes", "pair_hypotheses"]
 
 
 class Hypotheses(NamedTuple):
@@ -46,6 +46,12 @@ _SIGNS = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=np.f
 def axes_rotations(axes_source: np.ndarray, axes_target: np.ndarray) -> np.ndarray:
     """The four rotations ``[4, 3, 3]`` mapping the source's principal axes onto the target's, up to sign."""
     return np.einsum("ij,kj,lj->kil", axes_target, _SIGNS, axes_source)
+
+
+def frames_spun(vals_source: np.ndarray, vals_target: np.ndarray, spin_gap: float = defaults.SPIN_GAP) -> bool:
+    """Whether two successive variances of either cloud lie within ``spin_gap`` (relative): the axes
+    of that pair are unreliable, and :func:`frame_rotations` spins the frame instead of signing it."""
+    return bool(min(np.minimum(variance_gaps(vals_source), variance_gaps(vals_target))) < spin_gap)
 
 
 def frame_rotations(vals_source: np.ndarray, axes_source: np.ndarray, vals_target: np.ndarray, axes_target: np.ndarray, *,
@@ -67,9 +73,9 @@ def frame_rotations(vals_source: np.ndarray, axes_source: np.ndarray, vals_targe
     """
     if spins < 2 or spins % 2:
         raise ValueError(f"spins must be even and >= 2 (equivariance), got {spins}")
-    gaps = np.minimum(variance_gaps(vals_source), variance_gaps(vals_target))  # per successive pair, the closer of the clouds
-    if min(gaps) >= spin_gap:
+    if not frames_spun(vals_source, vals_target, spin_gap):
         return axes_rotations(axes_source, axes_target)
+    gaps = np.minimum(variance_gaps(vals_source), variance_gaps(vals_target))  # per successive pair, the closer of the clouds
     axis = 2 if gaps[0] < gaps[1] else 0  # the distinct one: the nearly equal pair spans the other two
     turns = Rotation.from_rotvec(np.outer(np.arange(spins) * (2 * np.pi / spins), np.eye(3)[axis])).as_matrix()  # [S, 3, 3]
     flip = np.diag(np.where(np.arange(3) == (axis + 1) % 3, 1.0, -1.0))  # 180° about the next axis
@@ -128,13 +134,16 @@ def feature_signed_axes(q_source: np.ndarray, q_target: np.ndarray, axes_source:
     return cands[int(np.argmin(resid))]
 
 
-def pair_hypotheses(align: Align, feature_rotation: np.ndarray, q_source: np.ndarray, q_target: np.ndarray,
+def pair_hypotheses(align: Align, feature_rotation: np.ndarray | None, q_source: np.ndarray | None, q_target: np.ndarray | None,
                frames_source: tuple[np.ndarray, np.ndarray] | None, frames_target: tuple[np.ndarray, np.ndarray] | None,
                *, polished: bool) -> Hypotheses:
-    """The hypotheses of one pair: the feature rotation ``[3, 3]`` (Kabsch of ``Q``) and, except for
-    :attr:`Align.FEATURES`, those of the principal frames (``(variances, axes)`` of each cloud).
-    ``polished``: whether the poses will be refined (the descriptor poses added on a poor fit need it)."""
-    rotations, names = [feature_rotation], ["features"]
+    """The hypotheses of one pair: the feature rotation ``[3, 3]`` (Kabsch of ``Q``; ``None``: the features
+    were not computed, :class:`~equivreg.registration.Features`) and, except for :attr:`Align.FEATURES`,
+    those of the principal frames (``(variances, axes)`` of each cloud). ``polished``: whether the
+    poses will be refined (the descriptor poses added on a poor fit need it)."""
+    if feature_rotation is None and align in (Align.FEATURES, Align.AXES):
+        raise ValueError(f"align={align.value!r} needs the feature rotation")
+    rotations, names = ([], []) if feature_rotation is None else ([feature_rotation], ["features"])
     if align is Align.FEATURES:
         return Hypotheses(np.stack(rotations), names)
     (vals_s, axes_s), (vals_t, axes_t) = frames_source, frames_target

@@ -13,13 +13,14 @@ import torch
 from ..errors import InputError
 from . import defaults
 
-__all__ = ["Align", "Refine", "Sampling", "Precision", "Descriptors", "RegistrationOptions"]
+__all__ = ["Align", "Refine", "Sampling", "Precision", "Descriptors", "Features", "RegistrationOptions"]
 
 
 class Align(str, Enum):
     """Which global rotation hypotheses are formed."""
 
-    #: the feature rotation and the principal-frame rotations, the best fit kept; the search too on a poor fit
+    #: the principal-frame rotations and (see :class:`Features`) the feature rotation, the best fit kept;
+    #: descriptor poses too on a poor fit
     VERIFY = "verify"
     #: the paper's closed form alone: Kabsch on the learned features
     FEATURES = "features"
@@ -65,6 +66,18 @@ class Descriptors(str, Enum):
     FPFH = "fpfh"
     #: the model's learned per-point descriptors on the scored samples (:meth:`EquivRegModel.describe`)
     LEARNED = "learned"
+
+
+class Features(str, Enum):
+    """For which pairs the learned features are computed (the encoder: most of the default's time)."""
+
+    #: the pairs whose hypotheses need them: every pair for ``align="features"`` and ``"axes"``; for
+    #: ``"verify"`` and ``"search"`` the pairs whose principal frames are ill-defined (two variances
+    #: within ``SPIN_GAP``: the frames are spun in 30° steps, and the feature rotation is the start
+    #: nearest the answer). Elsewhere the feature rotation changed no answer (docs/tuning.md, ``Features``).
+    AUTO = "auto"
+    #: every pair: the feature rotation always among the hypotheses, the feature diagnostics always set
+    ALWAYS = "always"
 
 
 def _enum(kind: type[Enum], value: Any, field: str) -> Enum:
@@ -119,10 +132,11 @@ class RegistrationOptions:
     #: for batches of many pairs (docs/benchmarks.md, *torch.compile at inference*)
     compile: bool = False
     descriptors: Descriptors = Descriptors.AUTO
+    features: Features = Features.AUTO
 
     def __post_init__(self) -> None:
         for name, kind in (("align", Align), ("refine", Refine), ("sampling", Sampling), ("precision", Precision),
-                           ("descriptors", Descriptors)):
+                           ("descriptors", Descriptors), ("features", Features)):
             object.__setattr__(self, name, _enum(kind, getattr(self, name), name))
         if self.points is not None:
             object.__setattr__(self, "points", _integer(self.points, "points", 1))

@@ -18,11 +18,11 @@ from ..errors import InputError
 from ..models import EquivRegModel, load_model
 from . import defaults
 from .correspondence import Describer, Proposal, descriptor_poses, descriptor_proposal
-from .encode import Sampled, described_on, encode, sample
+from .encode import PairFeatures, Sampled, described_on, encode_pairs, sample
 from .evaluation import Evaluation, evaluate
-from .hypotheses import Hypotheses, pair_hypotheses
+from .hypotheses import Hypotheses, frames_spun, pair_hypotheses
 from .inputs import Cloud, CloudLike, read_inputs
-from .options import Align, Descriptors, Precision, RegistrationOptions, Refine
+from .options import Align, Descriptors, Features, Precision, RegistrationOptions, Refine
 from .refine import Refiner, icp_spacing, poses, refine_icp
 from .result import Diagnostics, RegistrationResult, RunnerUp
 from .scoring import Verified
@@ -60,12 +60,9 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     if not pair_inputs:
         return []
     sampled = sample(inputs, pair_inputs, labels, options, np.random.default_rng(options.seed))
-    features = encode(model, sampled.clouds, options, dtype, progress=progress)
-    q_src = torch.stack([features[a] for a, _ in sampled.pair_slots])  # [P, C, 3]
-    q_tgt = torch.stack([features[b] for _, b in sampled.pair_slots])
-    with torch.no_grad():
-        alignment = model.align(q_src, q_tgt)
     frames = {} if options.align is Align.FEATURES else {i: principal_frames(c.points) for i, c in enumerate(inputs)}
+    wanted = [i for i, (a, b) in enumerate(pair_inputs) if _needs_features(options, frames.get(a), frames.get(b))]
+    features = encode_pairs(model, sampled, wanted, options, dtype, progress=progress)
 
     def fit_on(i: int) -> Cloud:
         """The denser of input ``i``'s scored sample and its descriptor sample (FPS: even spacing)."""
@@ -78,8 +75,9 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     def choose(i: int) -> _Chosen:
         """Pair ``i``'s global hypotheses, their verification, the estimate and its fit."""
         a, b = (sampled.slot_input[s] for s in sampled.pair_slots[i])
-        found = pair_hypotheses(options.align, alignment.rotation[i].numpy(), q_src[i].numpy(), q_tgt[i].numpy(),
-                           frames.get(a), frames.get(b), polished=options.refine is not Refine.NONE)
+        f = features.get(i)
+        found = pair_hypotheses(options.align, *((None,) * 3 if f is None else (f.rotation, f.source, f.target)),
+                                frames.get(a), frames.get(b), polished=options.refine is not Refine.NONE)
         src, tgt, fit_a, fit_b = sampled.verified_on[a], sampled.verified_on[b], fits[a], fits[b]
         dense = options.refine is Refine.ICP or (options.refine is Refine.FAST and _finished(inputs[a], inputs[b]))
         icp, finish = _icp(inputs[a], inputs[b], fit_a, fit_b) if dense else (None, None)
@@ -105,10 +103,19 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     with ThreadPoolExecutor(max_workers=max(1, min(torch.get_num_threads(), len(pair_inputs)))) as pool, bar:
         fits = list(pool.map(fit_on, range(len(inputs))))  # once per input, before the pairs that share it
         chosen = [bar.update() or item for item in pool.map(choose, range(len(pair_inputs)))]
-    results = [_result(i, chosen[i], sampled, alignment, q_src, q_tgt, labels, model.name, options)
+    results = [_result(i, chosen[i], sampled, features.get(i), labels, model.name, options)
                for i in range(len(pair_inputs))]
     seconds = (time.perf_counter() - start) / len(pair_inputs)  # everything, refinement included
     return [dataclasses.replace(r, seconds=seconds) for r in results]
+
+
+def _needs_features(options: RegistrationOptions, frames_source: tuple[np.ndarray, np.ndarray] | None,
+                    frames_target: tuple[np.ndarray, np.ndarray] | None) -> bool:
+    """Whether a pair's learned features are computed (:class:`~equivreg.registration.Features`): always
+    for the closed forms that are made of them, else where its principal frames are spun."""
+    if options.features is Features.ALWAYS or options.align in (Align.FEATURES, Align.AXES):
+        return True
+    return frames_spun(frames_source[0], frames_target[0])
 
 
 def _finished(source: Cloud, target: Cloud) -> bool:
@@ -176,9 +183,9 @@ class _Chosen(NamedTuple):
     icp_on_every_point: bool  # whether ICP refined the kept pose on every point (up to ICP_POINTS)
 
 
-def _result(i: int, chosen: _Chosen, sampled: Sampled, alignment, q_src: torch.Tensor, q_tgt: torch.Tensor,  # noqa: ANN001
-            labels: list[tuple[str, str]], model_name: str, options: RegistrationOptions) -> RegistrationResult:
-    """Pair ``i``'s :class:`RegistrationResult` from its verification."""
+def _result(i: int, chosen: _Chosen, sampled: Sampled, features: PairFeatures | None, labels: list[tuple[str, str]],
+            model_name: str, options: RegistrationOptions) -> RegistrationResult:
+    """Pair ``i``'s :class:`RegistrationResult` from its verification (and its features, where computed)."""
     slot_a, slot_b = sampled.pair_slots[i]
     found, verified, R, t, fit = chosen.found, chosen.verified, chosen.R, chosen.t, chosen.fit
     names = found.names + ["descriptors"] * verified.proposed
@@ -189,12 +196,14 @@ def _result(i: int, chosen: _Chosen, sampled: Sampled, alignment, q_src: torch.T
                               refine=options.refine, hypothesis=names[verified.hypothesis], fit=verified.scores[verified.best],
                               searched=verified.widened or options.align is Align.SEARCH, runner_up=None if runner is None else RunnerUp(*runner),
                               global_rotation=before[0], global_translation=before[1], fit_points=chosen.fit_points,
-                              icp_on_every_point=chosen.icp_on_every_point)
-    s = alignment.singular_values[i].numpy()
-    resid = float((q_tgt[i] - q_src[i] @ torch.from_numpy(R).T).norm() / q_tgt[i].norm().clamp_min(1e-300))
+                              icp_on_every_point=chosen.icp_on_every_point, encoded=features is not None)
+    s = resid = conditioning = None
+    if features is not None:
+        s, q_src, q_tgt = features.singular_values, features.source, features.target
+        resid = float(np.linalg.norm(q_tgt - q_src @ R.T) / max(np.linalg.norm(q_tgt), 1e-300))
+        conditioning = float((s[1] + s[2]) / (2.0 * s[0])) if s[0] > 0 else 0.0
     return RegistrationResult(rotation=R, translation=t, fitness=fit.fitness, inlier_rmse=fit.inlier_rmse,
-                              inlier_threshold=fit.threshold, singular_values=s,
-                              feature_conditioning=float((s[1] + s[2]) / (2.0 * s[0])) if s[0] > 0 else 0.0,
+                              inlier_threshold=fit.threshold, singular_values=s, feature_conditioning=conditioning,
                               residual=resid, seconds=0.0, diagnostics=diagnostics, source=labels[i][0], target=labels[i][1])
 
 

@@ -50,6 +50,9 @@ class Diagnostics:
     #: whether ICP refined the kept pose on every point (up to ``ICP_POINTS``) last: ``refine="icp"``,
     #: or the default's finish where both inputs have more than ``FINISH_POINTS``
     icp_on_every_point: bool = False
+    #: whether the pair's learned features were computed (:class:`~equivreg.registration.Features`;
+    #: ``False``: the principal frames were well defined, the feature diagnostics of the result are ``None``)
+    encoded: bool = True
 
     @property
     def surface_fit(self) -> bool:
@@ -64,7 +67,7 @@ class Diagnostics:
         """JSON-ready."""
         return {
             "model": self.model, "points": list(self.points), "votes": list(self.votes), "align": self.align.value,
-            "fit_points": list(self.fit_points or self.points), "icp_on_every_point": self.icp_on_every_point,
+            "fit_points": list(self.fit_points or self.points), "icp_on_every_point": self.icp_on_every_point, "encoded": self.encoded,
             "refine": self.refine.value, "hypothesis": self.hypothesis, "fit": self.fit, "searched": self.searched,
             "runner_up": None if self.runner_up is None else {"fit_ratio": self.runner_up.fit_ratio, "angle_deg": self.runner_up.angle_deg},
         }
@@ -89,6 +92,8 @@ class RegistrationResult:
         feature_conditioning: ``(s₂ + s₃) / (2 s₁)`` of the features, in ``[0, 1]``: near 0 when they are
             (close to) rank 1 and the *feature* rotation is ill-determined. Not a confidence in the result.
         residual: ``‖Q_t − Q_s Rᵀ‖ / ‖Q_t‖`` for the returned ``R``: how well the two feature sets agree.
+            These three are ``None`` where the features were not computed (:attr:`Diagnostics.encoded`;
+            ``features="always"`` computes them for every pair).
         seconds: wall time per pair (for a batch: the batch's time divided by its pairs).
         diagnostics: how the result was reached (:class:`Diagnostics`).
         source, target: the clouds' labels (their paths, or the ``names`` given).
@@ -99,9 +104,9 @@ class RegistrationResult:
     fitness: float
     inlier_rmse: float
     inlier_threshold: float
-    singular_values: np.ndarray
-    feature_conditioning: float
-    residual: float
+    singular_values: np.ndarray | None
+    feature_conditioning: float | None
+    residual: float | None
     seconds: float
     diagnostics: Diagnostics
     source: str | None = None
@@ -173,7 +178,7 @@ class RegistrationResult:
             "inlier_threshold": self.inlier_threshold,
             "feature_conditioning": self.feature_conditioning,
             "residual": self.residual,
-            "singular_values": self.singular_values.tolist(),
+            "singular_values": None if self.singular_values is None else self.singular_values.tolist(),
             "seconds": self.seconds,
             "hypothesis": diag["hypothesis"],
             "fit": diag["fit"],
@@ -184,4 +189,5 @@ class RegistrationResult:
             "points": diag["points"],
             "fit_points": diag["fit_points"],
             "icp_on_every_point": diag["icp_on_every_point"],
+            "encoded": diag["encoded"],
         }
