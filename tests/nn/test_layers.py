@@ -4,6 +4,7 @@ import torch
 
 from equivreg.nn import (
     EdgeInit,
+    VNEdgeConv,
     VNBatchNorm,
     VNInvariant,
     VNLeakyReLU,
@@ -17,6 +18,7 @@ from equivreg.nn import (
     equivariance_error,
     kernel_centroids,
     knn_indices,
+    neighbour_features,
 )
 
 F64 = torch.float64
@@ -209,3 +211,17 @@ def test_edge_init_equals_the_unpooled_edge_convolution():
 def test_edge_init_equivariance(radius, ball, dtype):
     layer = EdgeInit(8, k=6, radius=radius, ball=ball)
     assert_equivariant(layer, points(), in_vector_dim=-1, out_vector_dim=2, dtype=dtype)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_edge_conv_equals_the_layer_on_every_edge_and_is_equivariant(dtype):
+    """``VNEdgeConv(C, O)(x, idx)`` is ``VNLinearLeakyReLU(2C, O)`` on each ``[x_j − x_i, x_i]``, averaged over ``j``."""
+    torch.manual_seed(3)
+    conv = VNEdgeConv(6, 4).to(F64)
+    x, idx = vn_input(), torch.randint(0, 17, (2, 17, 5), generator=torch.Generator().manual_seed(4))
+    at_j = neighbour_features(x, idx)  # [B, C, 3, N, k]
+    edges = torch.cat([at_j - x[..., None], x[..., None].expand_as(at_j)], dim=1)  # [B, 2C, 3, N, k]
+    plain = VNLinearLeakyReLU(12, 4).to(F64)
+    plain.load_state_dict(conv.state_dict())
+    assert torch.allclose(conv(x, idx), plain(edges).mean(dim=-1), atol=1e-12)
+    assert_equivariant(lambda v: conv.to(v.dtype)(v, idx), vn_input(), dtype=dtype)

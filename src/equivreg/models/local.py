@@ -16,10 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..nn import VNEdgeConv, VNInvariant, VNLinearLeakyReLU, knn_indices, neighbour_features
 from ._config import DictConfig
-
-from ..nn import VNInvariant, VNLinearLeakyReLU, knn_indices
-from ..nn._layers import _channel_matmul, _vn_leaky_relu
 
 __all__ = ["LocalConfig", "VNLocalDescriptor"]
 
@@ -48,27 +46,6 @@ class LocalConfig(DictConfig):
             raise ValueError(f"channels, dim, k and radius must be positive: {self}")
 
 
-
-
-def _neighbours(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """Each point's neighbours' features: ``x [B, C, 3, N]``, ``idx [B, N, k]`` -> ``[B, C, 3, N, k]``."""
-    b, c, _, n = x.shape
-    flat = idx.reshape(b, 1, 1, -1).expand(b, c, 3, -1)
-    return x.gather(3, flat).reshape(b, c, 3, n, idx.shape[-1])
-
-
-def _edge_layer(layer: VNLinearLeakyReLU, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """``layer`` on each edge's ``[x_j − x_i, x_i]``, averaged over the neighbours ``j``: both of its maps
-    are linear, so they act on the points first and the edges only add (``k``× fewer multiply-adds)."""
-    c = x.shape[1]
-
-    def on_edges(weight: torch.Tensor) -> torch.Tensor:
-        at_j = _channel_matmul(weight[:, :c], x)
-        return _neighbours(at_j, idx) + (_channel_matmul(weight[:, c:], x) - at_j)[..., None]
-
-    return _vn_leaky_relu(on_edges(layer.linear.weight), on_edges(layer.direction), layer.negative_slope).mean(dim=-1)
-
-
 class VNLocalDescriptor(nn.Module):
     """``forward(points [B, N, 3]) -> [B, N, D]`` unit descriptors, invariant to rotations and
     translations of the cloud and to the order of its points.
@@ -88,7 +65,7 @@ class VNLocalDescriptor(nn.Module):
         self.config = cfg = config or LocalConfig()
         c = cfg.channels
         self.lift = VNLinearLeakyReLU(3, c)
-        self.edge = VNLinearLeakyReLU(2 * c, c)
+        self.edge = VNEdgeConv(c, c)
         self.mix = VNLinearLeakyReLU(3 * c, c)
         self.invariant = VNInvariant(c)
         self.head = nn.Sequential(nn.Conv1d(3 * c, 2 * cfg.dim, 1), nn.ReLU(), nn.Conv1d(2 * cfg.dim, cfg.dim, 1))
@@ -104,10 +81,10 @@ class VNLocalDescriptor(nn.Module):
             raise ValueError(f"need more than k={self.config.k} points per cloud, got {points.shape[1]}")
         idx = knn_indices(points, self.config.k)
         x = points.transpose(1, 2)[:, None]  # [B, 1, 3, N]
-        offsets = _neighbours(x, idx) - x[..., None]  # [B, 1, 3, N, k]
+        offsets = neighbour_features(x, idx) - x[..., None]  # [B, 1, 3, N, k]
         centre = offsets.mean(dim=-1, keepdim=True).expand_as(offsets)
         lifted = self.lift(torch.cat([offsets, centre, torch.cross(offsets, centre, dim=2)], dim=1)).mean(dim=-1)  # [B, C, 3, N]
-        edges = _edge_layer(self.edge, lifted, idx)
+        edges = self.edge(lifted, idx)
         mixed = self.mix(torch.cat([lifted, edges, self._ball_mean(edges, points)], dim=1))
         z, _ = self.invariant(mixed)  # [B, C, 3, N]
         b, c, _, n = z.shape

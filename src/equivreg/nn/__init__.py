@@ -3,7 +3,7 @@
 Feature layout: ``[B, C, 3, ...]`` (batch, channels, vector axis, points...).
 """
 
-from ._edge import BALLS, EdgeInit, ball_indices, kernel_centroids, knn_indices
+from ._edge import BALLS, EdgeInit, VNEdgeConv, ball_indices, kernel_centroids, knn_indices, neighbour_features
 from ._layers import (
     VNBatchNorm,
     VNInvariant,
@@ -26,6 +26,8 @@ __all__ = [
     "VNInvariant",
     "VNResnetBlock",
     "EdgeInit",
+    "VNEdgeConv",
+    "neighbour_features",
     "BALLS",
     "knn_indices",
     "ball_indices",

@@ -6,9 +6,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from ._layers import VNLinear
+from ._layers import VNLinear, VNLinearLeakyReLU, _channel_matmul, _vn_leaky_relu
 
-__all__ = ["knn_indices", "ball_indices", "kernel_centroids", "BALLS", "EdgeInit"]
+__all__ = ["knn_indices", "ball_indices", "kernel_centroids", "BALLS", "EdgeInit", "neighbour_features", "VNEdgeConv"]
 
 #: The ball neighbourhoods of :class:`EdgeInit` (with a radius): k random points in it, or every point kernel-weighted.
 BALLS = ("random", "kernel")
@@ -187,3 +187,35 @@ class EdgeInit(nn.Module):
 
     def extra_repr(self) -> str:
         return f"k={self.k}, radius={self.radius}" + (f", ball={self.ball!r}" if self.radius is not None else "")
+
+
+def neighbour_features(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Each point's neighbours' features: ``x [B, C, 3, N]``, ``idx [B, N, k]`` -> ``[B, C, 3, N, k]``."""
+    b, c, _, n = x.shape
+    flat = idx.reshape(b, 1, 1, -1).expand(b, c, 3, -1)
+    return x.gather(3, flat).reshape(b, c, 3, n, idx.shape[-1])
+
+
+class VNEdgeConv(VNLinearLeakyReLU):
+    """A VN linear leaky ReLU on each edge's ``[x_j − x_i, x_i]`` (``2 · in_channels``), averaged over the
+    neighbours ``j`` of each point: ``x [B, C, 3, N]``, ``idx [B, N, k]`` -> ``[B, out, 3, N]``.
+
+    Both of its maps are linear in the edge, so they act on the points first and the edges only add:
+    ``k``× fewer multiply-adds than forming the ``[B, 2C, 3, N, k]`` edges (the same result; tested).
+
+    >>> conv = VNEdgeConv(4, 6)
+    >>> conv(torch.randn(2, 4, 3, 10), torch.randint(0, 10, (2, 10, 5))).shape
+    torch.Size([2, 6, 3, 10])
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, negative_slope: float = 0.2) -> None:
+        super().__init__(2 * in_channels, out_channels, negative_slope)
+
+    def forward(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        c = x.shape[1]
+
+        def on_edges(weight: torch.Tensor) -> torch.Tensor:  # weight · [x_j − x_i, x_i] for every edge
+            at_j = _channel_matmul(weight[:, :c], x)
+            return neighbour_features(at_j, idx) + (_channel_matmul(weight[:, c:], x) - at_j)[..., None]
+
+        return _vn_leaky_relu(on_edges(self.linear.weight), on_edges(self.direction), self.negative_slope).mean(dim=-1)
