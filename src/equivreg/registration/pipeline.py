@@ -43,6 +43,28 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     progress bars on stderr (when it is a terminal). The model is moved to the options' device and dtype.
     """
     options = (options or RegistrationOptions()).replace(**overrides) if overrides else (options or RegistrationOptions())
+    model, dtype, describe = _prepared(model, options)
+    start = time.perf_counter()
+    inputs, pair_inputs, labels = read_inputs(pairs, names, min_points=model.encoder_config.k + 1, seed=options.seed, progress=progress)
+    if not pair_inputs:
+        return []
+    sampled = sample(inputs, pair_inputs, labels, options, np.random.default_rng(options.seed))
+    frames = {} if options.align is Align.FEATURES else {i: principal_frames(c.points) for i, c in enumerate(inputs)}
+    wanted = [i for i, (a, b) in enumerate(pair_inputs) if _needs_features(options, frames.get(a), frames.get(b))]
+    batch = _Batch(options, inputs, sampled, frames, encode_pairs(model, sampled, wanted, options, dtype, progress=progress), describe)
+    # The k-d tree queries release the GIL: pairs are verified on every core at once.
+    bar = tqdm(total=len(pair_inputs), desc="verifying", unit="pair", disable=None if progress else True)
+    with ThreadPoolExecutor(max_workers=max(1, min(torch.get_num_threads(), len(pair_inputs)))) as pool, bar:
+        batch.fits[:] = pool.map(batch.fit_on, range(len(inputs)))  # once per input, before the pairs that share it
+        chosen = [bar.update() or item for item in pool.map(batch.choose, range(len(pair_inputs)))]
+    results = [_result(i, chosen[i], sampled, batch.features.get(i), labels, model.name, options) for i in range(len(pair_inputs))]
+    seconds = (time.perf_counter() - start) / len(pair_inputs)  # everything, refinement included
+    return [dataclasses.replace(r, seconds=seconds) for r in results]
+
+
+def _prepared(model: EquivRegModel | str | os.PathLike[str] | None, options: RegistrationOptions) -> tuple[EquivRegModel, torch.dtype, Describer | None]:
+    """The model on the options' device in its dtype (``precision``), and its learned describer where
+    ``descriptors`` takes it; an option the model cannot serve raises :class:`~equivreg.errors.InputError`."""
     model = model if isinstance(model, EquivRegModel) else load_model(model)
     trained = model.trained if options.precision is Precision.AUTO else options.precision is Precision.FLOAT32
     dtype = torch.float32 if trained else torch.float64
@@ -50,39 +72,45 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     min_points = model.encoder_config.k + 1
     if options.descriptors is Descriptors.LEARNED and model.local is None:
         raise InputError(f"descriptors='learned': model {model.name!r} has no local descriptor network (use 'fpfh' or 'auto')")
-    # auto: a trained model's own descriptors; untrained ones match worse than FPFH (docs/training.md, recipe K)
-    learned = options.descriptors is Descriptors.LEARNED or (options.descriptors is Descriptors.AUTO and model.local is not None and model.trained)
-    describe = learned_describer(model, dtype) if learned else None
     if options.points is not None and options.points < min_points:
         raise InputError(f"points must be at least {min_points} for model {model.name!r} (its neighbours k + 1), got {options.points}")
-    start = time.perf_counter()
-    inputs, pair_inputs, labels = read_inputs(pairs, names, min_points=min_points, seed=options.seed, progress=progress)
-    if not pair_inputs:
-        return []
-    sampled = sample(inputs, pair_inputs, labels, options, np.random.default_rng(options.seed))
-    frames = {} if options.align is Align.FEATURES else {i: principal_frames(c.points) for i, c in enumerate(inputs)}
-    wanted = [i for i, (a, b) in enumerate(pair_inputs) if _needs_features(options, frames.get(a), frames.get(b))]
-    features = encode_pairs(model, sampled, wanted, options, dtype, progress=progress)
+    # auto: a trained model's own descriptors; untrained ones match worse than FPFH (docs/training.md, recipe K)
+    learned = options.descriptors is Descriptors.LEARNED or (options.descriptors is Descriptors.AUTO and model.local is not None and model.trained)
+    return model, dtype, learned_describer(model, dtype) if learned else None
 
-    def fit_on(i: int) -> Cloud:
+
+@dataclasses.dataclass
+class _Batch:
+    """A batch's inputs after sampling and encoding: what verifying each pair needs."""
+
+    options: RegistrationOptions
+    inputs: list[Cloud]
+    sampled: Sampled
+    frames: dict[int, tuple[np.ndarray, np.ndarray]]  # per input: its principal frame (none for align="features")
+    features: dict[int, PairFeatures]  # per pair whose features were computed
+    describe: Describer | None
+    fits: list[Cloud] = dataclasses.field(default_factory=list)  # per input: the points its fit is measured on
+
+    def fit_on(self, i: int) -> Cloud:
         """The denser of input ``i``'s scored sample and its descriptor sample (FPS: even spacing)."""
-        scored = sampled.verified_on[i]
-        if len(scored.points) >= min(len(inputs[i].points), defaults.DESCRIPTOR_POINTS):
+        scored = self.sampled.verified_on[i]
+        if len(scored.points) >= min(len(self.inputs[i].points), defaults.DESCRIPTOR_POINTS):
             return scored
-        known = sampled.described.get(i)
-        return known if known is not None else described_on(inputs[i], options.sampling, options.seed)
+        known = self.sampled.described.get(i)
+        return known if known is not None else described_on(self.inputs[i], self.options.sampling, self.options.seed)
 
-    def choose(i: int) -> _Chosen:
+    def choose(self, i: int) -> _Chosen:
         """Pair ``i``'s global hypotheses, their verification, the estimate and its fit."""
-        a, b = (sampled.slot_input[s] for s in sampled.pair_slots[i])
-        f = features.get(i)
+        options, inputs = self.options, self.inputs
+        a, b = (self.sampled.slot_input[s] for s in self.sampled.pair_slots[i])
+        f = self.features.get(i)
         found = pair_hypotheses(options.align, *((None,) * 3 if f is None else (f.rotation, f.source, f.target)),
-                                frames.get(a), frames.get(b), polished=options.refine is not Refine.NONE)
-        src, tgt, fit_a, fit_b = sampled.verified_on[a], sampled.verified_on[b], fits[a], fits[b]
+                                self.frames.get(a), self.frames.get(b), polished=options.refine is not Refine.NONE)
+        src, tgt, fit_a, fit_b = self.sampled.verified_on[a], self.sampled.verified_on[b], self.fits[a], self.fits[b]
         dense = options.refine is Refine.ICP or (options.refine is Refine.FAST and _finished(inputs[a], inputs[b]))
         icp, finish = _icp(inputs[a], inputs[b], fit_a, fit_b) if dense else (None, None)
         steps = 0 if options.refine is Refine.NONE else defaults.POLISH_STEPS
-        propose = _proposer(fit_a, fit_b, options, describe) if found.descriptors else None
+        propose = _proposer(fit_a, fit_b, options, self.describe) if found.descriptors else None
         refined = defaults.DENSE_ICP_POSES if _finished(inputs[a], inputs[b]) else defaults.ICP_POSES
         verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp if options.refine is Refine.ICP else None,
                           propose=propose, normals=(src.normals, tgt.normals), refined_poses=refined)
@@ -97,16 +125,6 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
             R, t = T[:3, :3].copy(), T[:3, 3].copy()
         fit = evaluate(fit_a.points, fit_b.points, poses(R[None], t[None])[0])
         return _Chosen(found, verified, R, t, global_pose, fit, (len(fit_a.points), len(fit_b.points)), dense)
-
-    # The k-d tree queries release the GIL: pairs are verified on every core at once.
-    bar = tqdm(total=len(pair_inputs), desc="verifying", unit="pair", disable=None if progress else True)
-    with ThreadPoolExecutor(max_workers=max(1, min(torch.get_num_threads(), len(pair_inputs)))) as pool, bar:
-        fits = list(pool.map(fit_on, range(len(inputs))))  # once per input, before the pairs that share it
-        chosen = [bar.update() or item for item in pool.map(choose, range(len(pair_inputs)))]
-    results = [_result(i, chosen[i], sampled, features.get(i), labels, model.name, options)
-               for i in range(len(pair_inputs))]
-    seconds = (time.perf_counter() - start) / len(pair_inputs)  # everything, refinement included
-    return [dataclasses.replace(r, seconds=seconds) for r in results]
 
 
 def _needs_features(options: RegistrationOptions, frames_source: tuple[np.ndarray, np.ndarray] | None,
