@@ -22,9 +22,10 @@ import torch
 from equivreg.cloud import point_spacing
 from equivreg.evaluate.benchmark import make_cases
 from equivreg.geometry import rotation_error_deg
-from equivreg.models import UntrainedModelWarning, load_model
+from equivreg.models import UntrainedModelWarning
+from equivreg.registration import RegistrationOptions
 from equivreg.registration.correspondence import descriptor_matches
-from equivreg.registration.pipeline import learned_describer
+from equivreg.registration.pipeline import prepared_model
 
 
 def scores(cases, describe) -> dict[str, float]:
@@ -56,9 +57,7 @@ def main() -> None:
     for w in a.weights.split(","):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UntrainedModelWarning)
-            model = load_model(w)
-        dtype = torch.float32 if model.trained else torch.float64
-        rows[w] = scores(cases, learned_describer(model.to(dtype).eval(), dtype))
+            rows[w] = scores(cases, prepared_model(w, RegistrationOptions(descriptors="learned"))[2])
     keys = list(rows["fpfh"])
     print("| descriptors | " + " | ".join(keys) + " |\n|---|" + "---|" * len(keys))
     for name, r in rows.items():

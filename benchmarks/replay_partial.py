@@ -33,10 +33,10 @@ from equivreg.evaluate.benchmark import WRONG_OBJECT_DEG, make_cases
 from equivreg.evaluate.metrics import rotation_errors
 from equivreg.geometry import rotation_error_deg
 from equivreg.models import load_model
-from equivreg.registration import defaults
+from equivreg.registration import RegistrationOptions, defaults
 from equivreg.registration.correspondence import descriptor_poses
 from equivreg.registration.hypotheses import frame_rotations, search_rotations
-from equivreg.registration.pipeline import learned_describer
+from equivreg.registration.pipeline import prepared_model
 from equivreg.registration.refine import _polish
 
 
@@ -117,9 +117,7 @@ def main() -> None:
     a = ap.parse_args()
     describe = None
     if a.descriptors:
-        model = load_model(a.descriptors)
-        dtype = torch.float32 if model.trained else torch.float64
-        describe = learned_describer(model.to(dtype).eval(), dtype)
+        describe = prepared_model(a.descriptors, RegistrationOptions(descriptors="learned"))[2]
     defaults.PRUNE_AFTER = defaults.POLISH_STEPS  # never pruned: every criterion sees every pose polished
     cases, label = make_cases(a.suite, (180.0,), limit=a.limit, seed=a.seed, asymmetric=a.asymmetric)
     pairs = [pair_poses(c, describe) for c in cases]

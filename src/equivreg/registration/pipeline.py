@@ -28,7 +28,7 @@ from .result import Diagnostics, RegistrationResult, RunnerUp
 from .scoring import Verified
 from .verification import Proposer, verify
 
-__all__ = ["register", "register_many"]
+__all__ = ["register", "register_many", "prepared_model", "learned_describer"]
 
 
 def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivRegModel | str | os.PathLike[str] | None = None,
@@ -43,7 +43,7 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     progress bars on stderr (when it is a terminal). The model is moved to the options' device and dtype.
     """
     options = (options or RegistrationOptions()).replace(**overrides) if overrides else (options or RegistrationOptions())
-    model, dtype, describe = _prepared(model, options)
+    model, dtype, describe = prepared_model(model, options)
     start = time.perf_counter()
     inputs, pair_inputs, labels = read_inputs(pairs, names, min_points=model.encoder_config.k + 1, seed=options.seed, progress=progress)
     if not pair_inputs:
@@ -62,7 +62,7 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     return [dataclasses.replace(r, seconds=seconds) for r in results]
 
 
-def _prepared(model: EquivRegModel | str | os.PathLike[str] | None, options: RegistrationOptions) -> tuple[EquivRegModel, torch.dtype, Describer | None]:
+def prepared_model(model: EquivRegModel | str | os.PathLike[str] | None, options: RegistrationOptions) -> tuple[EquivRegModel, torch.dtype, Describer | None]:
     """The model on the options' device in its dtype (``precision``), and its learned describer where
     ``descriptors`` takes it; an option the model cannot serve raises :class:`~equivreg.errors.InputError`."""
     model = model if isinstance(model, EquivRegModel) else load_model(model)
