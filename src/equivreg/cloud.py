@@ -182,10 +182,11 @@ def orient_outward(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
     return np.where(inward[:, None], -normals, normals)
 
 
-def estimate_normals(points: np.ndarray) -> np.ndarray:
+def estimate_normals(points: np.ndarray, spacing: float | None = None) -> np.ndarray:
     """Unit normals ``[N, 3]`` (Open3D, within :data:`NORMAL_RADIUS` d̄, up to :data:`NORMAL_NEIGHBOURS`
-    neighbours; oriented away from the centroid: :func:`orient_outward`) — the ones point-to-plane ICP and FPFH use."""
-    return np.asarray(open3d_cloud(points, normals=True).normals)
+    neighbours; oriented away from the centroid: :func:`orient_outward`) — the ones point-to-plane ICP and FPFH use.
+    ``spacing``: the cloud's :func:`point_spacing` where it is known."""
+    return np.asarray(open3d_cloud(points, spacing, normals=True).normals)
 
 
 def principal_frames(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

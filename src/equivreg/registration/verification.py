@@ -69,9 +69,9 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         translations = target.mean(axis=0) - np.einsum("kij,j->ki", rotations, source.mean(axis=0))
         ranked = rank(src, tgt, rotations, translations, max_points=max_points)
         return dataclasses.replace(ranked, start=poses(rotations[ranked.best : ranked.best + 1], translations[ranked.best : ranked.best + 1])[0])
-    scored_normals = tuple(estimate_normals(pts) if n is None else strided(n, len(full), max_points)
-                           for pts, n, full in zip((src, tgt), normals or (None, None), (source, target)))
     spacing = point_spacing(tgt)
+    scored_normals = tuple(estimate_normals(pts, d) if n is None else strided(n, len(full), max_points)
+                           for pts, n, full, d in zip((src, tgt), normals or (None, None), (source, target), (None, spacing)))
 
     def aligned(rots: np.ndarray) -> np.ndarray:  # [k, 4, 4]: each rotation with the scored centroids aligned
         return poses(rots, tgt.mean(axis=0) - np.einsum("kij,j->ki", rots, src.mean(axis=0)))
