@@ -17,7 +17,7 @@ from .conftest import asymmetric_cloud, rotated
 from .test_io import POINT_FORMATS, write_points
 
 JSON_KEYS = {"source", "target", "transformation", "rotation", "translation", "quaternion", "fitness", "inlier_rmse", "seconds",
-             "hypothesis", "fit", "runner_up", "ambiguous"}
+             "hypothesis", "fit", "runner_up", "ambiguous", "encoded"}
 
 
 def run(capsys, *argv):
@@ -67,6 +67,12 @@ def test_text_output_and_aligned_ply(tmp_path, capsys):
     aligned = read_points(out_ply)
     assert np.abs(aligned - (P @ R.T + t)).max() < 1e-5
     assert "refine fast)" in out  # 300 points: no ICP on every point
+    assert "features: not computed" in out  # well-defined principal frames
+    code, out, err = run(capsys, "register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--weights", "init:tiny",
+                         "--features", "always", "--json")
+    assert code == 0, err
+    rec = json.loads(out)
+    assert rec["encoded"] is True and len(rec["singular_values"]) == 3 and err_deg(rec["rotation"], R) < 1e-4
 
 
 def test_text_output_says_when_the_default_finished_by_icp(tmp_path, capsys):
