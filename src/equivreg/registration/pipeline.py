@@ -34,7 +34,8 @@ __all__ = ["register", "register_many", "prepared_model", "learned_describer"]
 def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivRegModel | str | os.PathLike[str] | None = None,
                   options: RegistrationOptions | None = None, names: Sequence[tuple[str, str]] | None = None,
                   progress: bool = False, **overrides: Any) -> list[RegistrationResult]:
-    """Register many ``(source, target)`` pairs, encoding clouds in batches; results in input order.
+    """Register many ``(source, target)`` pairs, encoding the clouds whose features are needed (``features``)
+    in batches; results in input order.
 
     ``model``: an :class:`~equivreg.models.EquivRegModel`, a weights name or a checkpoint path
     (``None``: the default). ``options`` (:class:`RegistrationOptions`), or any of its fields as keyword
