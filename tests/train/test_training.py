@@ -285,7 +285,7 @@ def test_ddp_two_cpu_processes_stay_in_sync(tmp_path):
         if dist.get_rank() == 0:
             open({str(tmp_path / 'sums.json')!r}, "w").write(json.dumps(out))
         dist.destroy_process_group()
-        # Skip the interpreter's teardown: under load gloo's threads have aborted there ("terminate called
+        # Skip the interpreter's teardown, the likely place of a rank-0 abort under load ("terminate called
         # without an active exception": once in a clean clone's make test, 2026-12-18, passing alone 3 of 3).
         import os, sys
         sys.stdout.flush(); sys.stderr.flush()
