@@ -185,7 +185,7 @@ def _equivreg(pairs: Sequence[Pair], opts: dict) -> Estimates:
     from ..registration import register_many
 
     options = {k: v for k, v in opts.items() if k != "model"}  # any RegistrationOptions field (a variant's)
-    results = register_many(list(pairs), model=opts.get("model"), **({"points": 1024} | options))
+    results = register_many(list(pairs), model=opts.get("model"), **options)
     return Estimates([r.transformation for r in results], [r.reliable for r in results])
 
 

@@ -48,10 +48,15 @@ def axes_rotations(axes_source: np.ndarray, axes_target: np.ndarray) -> np.ndarr
     return np.einsum("ij,kj,lj->kil", axes_target, _SIGNS, axes_source)
 
 
+def _closer_gaps(vals_source: np.ndarray, vals_target: np.ndarray) -> np.ndarray:
+    """Per successive pair of variances ``[2]``, the closer (relative gap) of the two clouds'."""
+    return np.minimum(variance_gaps(vals_source), variance_gaps(vals_target))
+
+
 def frames_spun(vals_source: np.ndarray, vals_target: np.ndarray, spin_gap: float = defaults.SPIN_GAP) -> bool:
     """Whether two successive variances of either cloud lie within ``spin_gap`` (relative): the axes
     of that pair are unreliable, and :func:`frame_rotations` spins the frame instead of signing it."""
-    return bool(min(np.minimum(variance_gaps(vals_source), variance_gaps(vals_target))) < spin_gap)
+    return bool(min(_closer_gaps(vals_source, vals_target)) < spin_gap)
 
 
 def frame_rotations(vals_source: np.ndarray, axes_source: np.ndarray, vals_target: np.ndarray, axes_target: np.ndarray, *,
@@ -75,7 +80,7 @@ def frame_rotations(vals_source: np.ndarray, axes_source: np.ndarray, vals_targe
         raise ValueError(f"spins must be even and >= 2 (equivariance), got {spins}")
     if not frames_spun(vals_source, vals_target, spin_gap):
         return axes_rotations(axes_source, axes_target)
-    gaps = np.minimum(variance_gaps(vals_source), variance_gaps(vals_target))  # per successive pair, the closer of the clouds
+    gaps = _closer_gaps(vals_source, vals_target)
     axis = 2 if gaps[0] < gaps[1] else 0  # the distinct one: the nearly equal pair spans the other two
     turns = Rotation.from_rotvec(np.outer(np.arange(spins) * (2 * np.pi / spins), np.eye(3)[axis])).as_matrix()  # [S, 3, 3]
     flip = np.diag(np.where(np.arange(3) == (axis + 1) % 3, 1.0, -1.0))  # 180° about the next axis
