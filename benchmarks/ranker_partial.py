@@ -38,7 +38,7 @@ RIGHT_DEG = 5.0
 
 def criteria(case, describe) -> tuple[np.ndarray, np.ndarray]:
     """Per pose ``[K, len(NAMES)]`` relative to the pair's best, and the poses' errors ``[K]``."""
-    _, err, ds = pair_poses(case, describe)
+    _, err, ds, _ = pair_poses(case, describe)
     desc = describe(case.pair.source, case.pair.target)
     x = np.array([[f(d) for f in CRITERIA.values()] + [agreement(d, desc)] for d in ds])
     logs = np.log(np.maximum(x[:, :DISTANCES], 1e-12))

@@ -80,9 +80,9 @@ def feature_residuals(model, case, rotations: np.ndarray) -> np.ndarray:
     return np.sum((qt - qs @ rotations.transpose(0, 2, 1)) ** 2, axis=(1, 2)) / (0.5 * (np.sum(qs**2) + np.sum(qt**2)))
 
 
-def pair_poses(case, describe=None) -> tuple[np.ndarray, np.ndarray, list[dict[str, np.ndarray]]]:
-    """Every polished pose of a case: rotations ``[K, 3, 3]``, their errors ``[K]`` and distances (with
-    ``describe``, its descriptors' RANSAC poses too)."""
+def pair_poses(case, describe=None) -> tuple[np.ndarray, np.ndarray, list[dict[str, np.ndarray]], np.ndarray]:
+    """Every polished pose of a case: rotations ``[K, 3, 3]``, their errors ``[K]``, distances and
+    translations ``[K, 3]`` (with ``describe``, its descriptors' RANSAC poses too)."""
     src, tgt = case.pair.source, case.pair.target
     ns, nt = estimate_normals(src), estimate_normals(tgt)
     (vs, axs), (vt, axt) = principal_frames(src), principal_frames(tgt)
@@ -102,7 +102,7 @@ def pair_poses(case, describe=None) -> tuple[np.ndarray, np.ndarray, list[dict[s
         dists.append({"df": df / spacing, "db": db / spacing, "it": it, "js": js,
                       "pf": np.abs(((moved - tgt[it]) * nt[it]).sum(1)) / spacing,
                       "pb": np.abs(((back - src[js]) * ns[js]).sum(1)) / spacing})
-    return R, rotation_errors(R, np.broadcast_to(case.pair.rotation, R.shape)), dists
+    return R, rotation_errors(R, np.broadcast_to(case.pair.rotation, R.shape)), dists, t
 
 
 def main() -> None:
@@ -122,31 +122,31 @@ def main() -> None:
     cases, label = make_cases(a.suite, (180.0,), limit=a.limit, seed=a.seed, asymmetric=a.asymmetric)
     pairs = [pair_poses(c, describe) for c in cases]
     print(f"{a.suite}{' --asymmetric' if a.asymmetric else ''}: {label}; 180°, seed {a.seed}")
-    print(f"pairs with any polished pose within 10° of the truth: {sum(e.min() < WRONG_OBJECT_DEG for _, e, _ in pairs)} of {len(pairs)}")
+    print(f"pairs with any polished pose within 10° of the truth: {sum(e.min() < WRONG_OBJECT_DEG for _, e, _, _ in pairs)} of {len(pairs)}")
     print("\n| criterion | recall@5° of its first pose | median error (°) |\n|---|---|---|")
     for name, score in CRITERIA.items():
-        picked = [e[int(np.argmin([score(d) for d in ds]))] for _, e, ds in pairs]
+        picked = [e[int(np.argmin([score(d) for d in ds]))] for _, e, ds, _ in pairs]
         print(f"| {name} | {np.mean(np.array(picked) < 5):.2f} | {np.median(picked):.1f} |")
     verify_score = next(iter(CRITERIA.values()))
-    fits = [np.array([verify_score(d) for d in ds]) for _, _, ds in pairs]  # per pair, per pose
+    fits = [np.array([verify_score(d) for d in ds]) for _, _, ds, _ in pairs]  # per pair, per pose
     for tol in map(float, a.tolerances.split(",")):  # the ceiling of any judge among those poses
-        best = [e[s <= tol * s.min()].min() for (_, e, _), s in zip(pairs, fits)]
+        best = [e[s <= tol * s.min()].min() for (_, e, _, _), s in zip(pairs, fits)]
         print(f"| a perfect judge among poses fitting within {tol}× the best | {np.mean(np.array(best) < 5):.2f} | {np.median(best):.1f} |")
     if describe is not None:
         descs = [describe(c.pair.source, c.pair.target) for c in cases]
         for tol in (None, *map(float, a.tolerances.split(","))):
             picked = []
-            for (_, e, ds), s, desc in zip(pairs, fits, descs):
+            for (_, e, ds, _), s, desc in zip(pairs, fits, descs):
                 agree = np.array([agreement(d, desc) for d in ds])
                 picked.append(e[int(np.argmin(np.where(s > (tol or np.inf) * s.min(), np.inf, agree)))])
             name = f"`{a.descriptors}` descriptors' agreement" + (f" among poses fitting within {tol}× the best" if tol else " alone")
             print(f"| {name} | {np.mean(np.array(picked) < 5):.2f} | {np.median(picked):.1f} |")
     for weights in filter(None, a.weights.split(",")):
         model = load_model(weights).double().eval()
-        residuals = [feature_residuals(model, case, R) for case, (R, _, _) in zip(cases, pairs)]
+        residuals = [feature_residuals(model, case, R) for case, (R, _, _, _) in zip(cases, pairs)]
         for tol in (None, *map(float, a.tolerances.split(","))):
             picked = []
-            for (_, e, _), s, res in zip(pairs, fits, residuals):
+            for (_, e, _, _), s, res in zip(pairs, fits, residuals):
                 picked.append(e[int(np.argmin(np.where(s > (tol or np.inf) * s.min(), np.inf, res)))])
             name = f"`{weights}` features" + (f" among poses fitting within {tol}× the best" if tol else " alone")
             print(f"| {name} | {np.mean(np.array(picked) < 5):.2f} | {np.median(picked):.1f} |")

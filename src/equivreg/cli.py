@@ -102,6 +102,11 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
                    "auto (default), where the hypotheses need them (--align features or axes; with verify or search, "
                    f"pairs whose principal frames are ill-defined: two variances within {defaults.SPIN_GAP:.0%}%); always, every "
                    "pair (the feature rotation always a hypothesis, the feature diagnostics always printed)")
+    p.add_argument("--judging", choices=("learned", "fit"), default="learned",
+                   help="how the kept pose is chosen where even the best polished pose fits poorly (a partial view): "
+                   "learned (default), by the shipped judge of fit (distances both ways, normals' and FPFH agreement, "
+                   "the matched regions' coherence; fitted on ModelNet10 training shapes' partial pairs); fit, the best "
+                   "point-to-plane fit, as where the fit is good")
     p.add_argument("--align", choices=("verify", "features", "axes", "search"), default="verify",
                    help="verify (default): the feature rotation (see --features) and the principal-axes rotations, the one that fits "
                    f"best wins (see --refine), and when even its fit is poor (partial scans) FPFH-RANSAC poses too; search: those and {SEARCH_SET} more spread over all rotations, for partial "
@@ -224,7 +229,7 @@ def _benchmark_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparse
                        f"equivreg(search) with {SEARCH_SET} more hypotheses spread over all rotations (default on the scan suites and speed); "
                        "unrefined closed forms: equivreg(verify) the same hypotheses, equivreg(features) the paper's method alone, "
                        "equivreg(axes) the axes signed by the features, equivreg(knn)/(ball)/(kernel) the ablation's neighbourhoods on the same weights; equivreg(compiled) the default with --compile (its compilation inside the timings); "
-                       "equivreg(fpfh) / equivreg(learned) the default with --descriptors fpfh / learned; equivreg(always) with --features always; "
+                       "equivreg(fpfh) / equivreg(learned) the default with --descriptors fpfh / learned; equivreg(always) with --features always; equivreg(fit) with --judging fit; "
                        "equivreg@WEIGHTS runs with other weights (e.g. equivreg@tiny-7scenes)")
     bench.add_argument("--angles", default="0,30,60,90,120,150,180", help="max initial angles (default 0,30,...,180)")
     bench.add_argument("--limit", type=_int_at_least(1), help="shapes / meshes / frames / fragment pairs per suite (7scenes-partial: frame pairs per gap; evenly spread; "
@@ -389,7 +394,8 @@ def _check_output(args: argparse.Namespace) -> None:
 def _registration_options(args: argparse.Namespace) -> dict:
     return {"points": args.points or None, "sampling": args.sampling, "seed": args.seed, "refine": args.refine,
             "votes": args.votes, "match_points": args.match_points, "align": args.align, "device": args.device,
-            "compile": args.compile, "descriptors": args.descriptors, "features": args.features}
+            "compile": args.compile, "descriptors": args.descriptors, "features": args.features,
+            "judging": args.judging}
 
 
 def _cmd_register(args: argparse.Namespace) -> int:

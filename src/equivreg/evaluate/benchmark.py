@@ -393,6 +393,7 @@ _VARIANTS = {
     "fpfh": {"descriptors": "fpfh"},  # the default, FPFH proposing on a poor fit even where the model has learned descriptors
     "learned": {"descriptors": "learned"},  # the default, the model's learned descriptors proposing
     "always": {"features": "always"},  # the default with the features (and their hypothesis) for every pair
+    "fit": {"judging": "fit"},  # the default, choosing by fit alone where it is poor (no learned judge)
 }
 
 

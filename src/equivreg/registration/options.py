@@ -13,7 +13,7 @@ import torch
 from ..errors import InputError
 from . import defaults
 
-__all__ = ["Align", "Refine", "Sampling", "Precision", "Descriptors", "Features", "RegistrationOptions"]
+__all__ = ["Align", "Refine", "Sampling", "Precision", "Descriptors", "Features", "Judging", "RegistrationOptions"]
 
 
 class Align(str, Enum):
@@ -80,6 +80,16 @@ class Features(str, Enum):
     ALWAYS = "always"
 
 
+class Judging(str, Enum):
+    """How the kept pose is chosen among the polished ones where even the best fits poorly (a partial view)."""
+
+    #: the learned judge of fit (:mod:`~equivreg.registration.judge`, shipped ``weights/judge.npz``):
+    #: distances both ways, normals' and FPFH agreement, the matched regions' coherence
+    LEARNED = "learned"
+    #: the best point-to-plane fit, as where the fit is good
+    FIT = "fit"
+
+
 def _enum(kind: type[Enum], value: Any, field: str) -> Enum:
     if value is None and kind is Refine:
         return Refine.NONE
@@ -133,10 +143,11 @@ class RegistrationOptions:
     compile: bool = False
     descriptors: Descriptors = Descriptors.AUTO
     features: Features = Features.AUTO
+    judging: Judging = Judging.LEARNED
 
     def __post_init__(self) -> None:
         for name, kind in (("align", Align), ("refine", Refine), ("sampling", Sampling), ("precision", Precision),
-                           ("descriptors", Descriptors), ("features", Features)):
+                           ("descriptors", Descriptors), ("features", Features), ("judging", Judging)):
             object.__setattr__(self, name, _enum(kind, getattr(self, name), name))
         if self.points is not None:
             object.__setattr__(self, "points", _integer(self.points, "points", 1))

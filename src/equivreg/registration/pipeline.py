@@ -22,7 +22,8 @@ from .encode import PairFeatures, Sampled, described_on, encode_pairs, sample
 from .evaluation import Evaluation, evaluate
 from .hypotheses import Hypotheses, frames_spun, pair_hypotheses
 from .inputs import Cloud, CloudLike, read_inputs
-from .options import Align, Descriptors, Features, Precision, RegistrationOptions, Refine
+from .judge import shipped_judge
+from .options import Align, Descriptors, Features, Judging, Precision, RegistrationOptions, Refine
 from .refine import Refiner, icp_spacing, poses, refine_icp
 from .result import Diagnostics, RegistrationResult, RunnerUp
 from .scoring import Verified
@@ -114,7 +115,8 @@ class _Batch:
         propose = _proposer(fit_a, fit_b, options, self.describe) if found.descriptors else None
         refined = defaults.DENSE_ICP_POSES if _finished(inputs[a], inputs[b]) else defaults.ICP_POSES
         verified = verify(src.points, tgt.points, found.rotations, steps=steps, refine=icp if options.refine is Refine.ICP else None,
-                          propose=propose, normals=(src.normals, tgt.normals), refined_poses=refined)
+                          propose=propose, normals=(src.normals, tgt.normals), refined_poses=refined,
+                          judge=shipped_judge() if options.judging is Judging.LEARNED else None)
         if options.refine is Refine.NONE:  # the hypothesis itself, centroids of every point aligned
             R = found.rotations[verified.hypothesis]
             t, global_pose = inputs[b].points.mean(axis=0) - R @ inputs[a].points.mean(axis=0), None

@@ -57,9 +57,10 @@ def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, tar
 
 def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, target_normals: np.ndarray,
             translations: np.ndarray | None, steps: int, trim: float = defaults.TRIM,
-            spacing: float | None = None, capped: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            spacing: float | None = None, capped: np.ndarray | None = None, prune: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`polish`, and ``[K]`` whether each pose was refined to the end (``False``: pruned after
-    ``PRUNE_AFTER`` steps, far worse than the best: it cannot win, and need not be scored).
+    ``PRUNE_AFTER`` steps, far worse than the best: it cannot win by fit, and need not be scored;
+    ``prune=False``: none is).
     ``capped`` ``[K]``: poses whose matches beyond ``MATCH_CAP`` are dropped from the first step on
     (poses that start on the overlap, :class:`~equivreg.registration.Proposal`'s ``capped``)."""
     rotations = np.array(rotations, dtype=np.float64)  # [K, 3, 3], a copy: refined in place
@@ -84,7 +85,7 @@ def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ta
         capping = capped[active] | (i >= defaults.CAP_AFTER)  # close to a fit: matches beyond the cap are parts the other cloud lacks
         if capping.any():
             near &= (dist <= cap) | ~capping[:, None]
-        if i == defaults.PRUNE_AFTER and k > 1:  # poses already far worse than the best are left where they are
+        if prune and i == defaults.PRUNE_AFTER and k > 1:  # poses already far worse than the best are left where they are
             count = near.sum(axis=1)  # a capped pose may have no match left: it fits worst
             fit = np.divide((dist * near).sum(axis=1), count, out=np.full(k, np.inf), where=count > 0)
             good = fit <= defaults.PRUNE_RATIO * fit.min()

@@ -134,14 +134,16 @@ class Verified:
 
 def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray, *,
          normals: tuple[np.ndarray, np.ndarray] | None = None, max_points: int = defaults.SCORE_POINTS,
-         support: np.ndarray | None = None, eligible: np.ndarray | None = None) -> Verified:
+         support: np.ndarray | None = None, eligible: np.ndarray | None = None, prefer: np.ndarray | None = None) -> Verified:
     """Score the poses ``[K, 3, 3]``, ``[K, 3]`` (:func:`select`; point-to-plane with ``normals``,
     point distances breaking ties within ``TIE_RATIO``), keep the best, find its runner-up.
     ``support`` ``[K]``: how many descriptor matches each pose explains; then only the poses within
     ``SUPPORT_TIE`` of the most supported compete, for the kept pose and for the runner-up (on partial
     scans a pose that slides along a wall can fit the overlap better than the truth, which explains
     a third as many matches). ``eligible`` ``[K]`` (booleans, at least one true): only those poses are
-    scored and compete (the others' scores are ``inf``; e.g. the ones the polish pruned)."""
+    scored and compete (the others' scores are ``inf``; e.g. the ones the polish pruned). ``prefer``
+    ``[K]``: the kept pose is the competing one that scores highest by it instead (e.g. the learned
+    judge's scores, :mod:`~equivreg.registration.judge`), its runner-up still judged by fit."""
     rotations, translations = np.asarray(rotations, dtype=np.float64), np.asarray(translations, dtype=np.float64)
     scored = np.arange(len(rotations)) if eligible is None else np.flatnonzero(eligible)
     _, some = select(source, target, list(rotations[scored]), list(translations[scored]), max_points=max_points, normals=normals)
@@ -149,10 +151,10 @@ def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translat
     scores[scored] = some
     scores = scores.tolist()
     candidates = scored if support is None else scored[support[scored] >= (1.0 - defaults.SUPPORT_TIE) * np.max(support[scored])]
-    best = min(candidates, key=scores.__getitem__)
+    best = min(candidates, key=scores.__getitem__) if prefer is None else max(candidates, key=prefer.__getitem__)
     floor = defaults.FIT_FLOOR * float(np.sqrt(((target - target.mean(axis=0)) ** 2).sum(axis=1).mean()))
     tied = [int(k) for k in candidates if scores[k] * defaults.TIE_RATIO <= scores[best] + floor]
-    if normals is not None and len(tied) > 1:  # surfaces cannot tell these apart; the samples may
+    if normals is not None and len(tied) > 1 and prefer is None:  # surfaces cannot tell these apart; the samples may
         _, point_scores = select(source, target, list(rotations[tied]), list(translations[tied]), max_points=max_points)
         best = tied[int(np.argmin(point_scores))]
     angles = rotation_error_deg(torch.from_numpy(rotations), torch.from_numpy(rotations[best]).expand(len(rotations), 3, 3)).tolist()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -10,6 +11,7 @@ import numpy as np
 from ..cloud import estimate_normals, point_spacing
 from . import defaults
 from .correspondence import Proposal
+from .judge import Judge, PairGeometry, pose_features
 from .refine import Refiner, _polish, poses
 from .scoring import Verified, distinct_poses, rank, scored_points, strided
 
@@ -24,7 +26,7 @@ Proposer = Callable[[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]], Pro
 def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, steps: int = defaults.POLISH_STEPS,
            max_points: int = defaults.SCORE_POINTS, refine: Refiner | None = None, widen: np.ndarray | None = None,
            propose: Proposer | None = None, normals: tuple[np.ndarray | None, np.ndarray | None] | None = None,
-           refined_poses: int = defaults.ICP_POSES) -> Verified:
+           refined_poses: int = defaults.ICP_POSES, judge: Judge | None = None) -> Verified:
     """Check the hypotheses ``rotations`` ``[K, 3, 3]`` (centroids aligned) on two clouds and keep the best.
 
     With ``steps > 0`` every hypothesis is first refined by :func:`~equivreg.registration.refine.polish`
@@ -45,7 +47,10 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     runner-up judged among them too (on a 3DMatch pair the polished pose fitted
     the 1024 scored points better at 7.4° off than ICP's on all 19k at 1.5°). Clouds larger
     than ``max_points`` are used at every ``⌈N / max_points⌉``-th point. ``normals``: of each cloud,
-    ``[N, 3]`` unit vectors where the input had them (``None``: estimated).
+    ``[N, 3]`` unit vectors where the input had them (``None``: estimated). ``judge``: once widened,
+    every pose is polished to the end (none pruned) and the kept one is the one it scores highest among
+    those competing (:class:`~equivreg.registration.judge.Judge`: on partial pairs the best fit is often
+    a wrong flip that overlaps more).
 
     >>> rng = np.random.default_rng(0); src = rng.normal(size=(300, 3)) * [3, 2, 1]
     >>> R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
@@ -81,11 +86,21 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         been pruned). Else, without ``refine``, among the poses polished to the end (``refined``; the
         pruned ones cannot win: 4 of 15 poses are left on noisy ModelNet40 pairs); with it, every
         pose is scored, as ``refine`` takes the best distinct ones in the order of their scores."""
+        eligible = refined if refine is None and support is None else None
+        prefer = None
+        if judge is not None and widened:
+            scored = np.ones(len(R), dtype=bool) if eligible is None else eligible
+            prefer = np.full(len(R), -np.inf)
+            prefer[scored] = judge.scores(pose_features(geometry(), R[scored], t[scored]))
         if support is not None:
-            return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, support=support(poses(R, t)))
-        return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, eligible=refined if refine is None else None)
+            return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, support=support(poses(R, t)), prefer=prefer)
+        return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, eligible=eligible, prefer=prefer)
 
-    starts, support = aligned(rotations), None
+    @functools.cache
+    def geometry() -> PairGeometry:
+        return PairGeometry.of(src, tgt, *scored_normals, spacing)
+
+    starts, support, widened = aligned(rotations), None, False
     R, t, refined = _polish(src, tgt, starts[:, :3, :3], translations=starts[:, :3, 3], target_normals=scored_normals[1],
                             steps=steps, spacing=spacing)
     ranked = ranking(R, t, refined)
@@ -97,11 +112,15 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         proposed, support = len(found.poses), found.support
         extra = np.concatenate([aligned(turns), np.asarray(found.poses, dtype=np.float64).reshape(-1, 4, 4)])
         capped = np.r_[np.zeros(len(turns), dtype=bool), np.full(proposed, found.capped)]
+        if judge is not None and not refined.all():  # the judge compares every pose polished to the end
+            R[~refined], t[~refined], _ = _polish(src, tgt, starts[~refined, :3, :3], translations=starts[~refined, :3, 3],
+                                                  target_normals=scored_normals[1], steps=steps, spacing=spacing, prune=False)
+            refined[:] = True
         if len(extra):
             R2, t2, refined2 = _polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1],
-                                       steps=steps, spacing=spacing, capped=capped)
+                                       steps=steps, spacing=spacing, capped=capped, prune=judge is None)
             starts, R, t, refined = np.r_[starts, extra], np.r_[R, R2], np.r_[t, t2], np.r_[refined, refined2]
-            ranked = ranking(R, t, refined)
+        ranked = ranking(R, t, refined)
     origin = np.arange(len(R))
     if refine is not None:
         top = _best_distinct(ranked, src.mean(axis=0), refined_poses, defaults.ICP_THRESHOLD * spacing)

@@ -1,0 +1,133 @@
+"""A learned judge of fit: which of many polished poses of a partial pair is the right one.
+
+Every summary of one residual (trimmed means, fitness) prefers the pose that overlaps most, and on
+partial pairs that is often a wrong flip (docs/benchmarks.md, "Partial objects: what a fit can
+tell"). :func:`pose_features` describes a pose by more than that — how the distances are spread both
+ways, whether the surfaces' normals agree where they meet, and whether the matched points form
+coherent regions of each cloud (a right pose leaves one missing part unmatched; a wrong one leaves
+patches) — and a small network fitted on ModelNet10's training shapes scores them (:class:`Judge`).
+Every feature is rotation-invariant, so the choice stays equivariant.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..cloud import NearestNeighbours
+
+__all__ = ["pose_features", "FEATURES", "Judge", "PairGeometry", "shipped_judge"]
+
+#: Distances (in target point spacings) at which the shares of points within them are features.
+DISTANCE_EDGES = (0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 8.0)
+#: Points whose nearest neighbour in the other cloud lies within this many spacings are matched.
+MATCHED = 2.0
+#: Neighbours per point in each cloud's own graph (the coherence of the matched regions).
+GRAPH_NEIGHBOURS = 8
+#: Normals agree where their |cosine| exceeds this.
+NORMALS_AGREE = 0.9
+
+_DIRECTIONS = ("forward", "backward")
+#: The features' names, in :func:`pose_features`' column order.
+FEATURES = tuple(
+    [f"{d} {kind} ≤ {e:g}" for d in _DIRECTIONS for kind in ("distance", "point-to-plane") for e in DISTANCE_EDGES]
+    + [f"{d} {kind}" for d in _DIRECTIONS for kind in ("normal |cos| of matched", "normals agreeing among matched",
+                                                       "matched edges to unmatched")]
+)
+
+
+@dataclass(frozen=True)
+class PairGeometry:
+    """What :func:`pose_features` needs of a pair once: both clouds ``[N, 3]``, ``[M, 3]``, their unit
+    normals, the target's point spacing, trees and each cloud's own neighbour graph."""
+
+    source: np.ndarray
+    target: np.ndarray
+    source_normals: np.ndarray
+    target_normals: np.ndarray
+    spacing: float
+    trees: tuple[NearestNeighbours, NearestNeighbours]
+    graphs: tuple[np.ndarray, np.ndarray]  # [N, k], [M, k]: each point's neighbours in its own cloud
+
+    @classmethod
+    def of(cls, source: np.ndarray, target: np.ndarray, source_normals: np.ndarray, target_normals: np.ndarray,
+           spacing: float) -> PairGeometry:
+        trees = (NearestNeighbours(source), NearestNeighbours(target))
+        k = min(GRAPH_NEIGHBOURS + 1, len(source), len(target))
+        graphs = tuple(tree.query(c, k=k)[1][:, 1:] for tree, c in zip(trees, (source, target)))
+        return cls(source, target, source_normals, target_normals, spacing, trees, graphs)
+
+
+def pose_features(pair: PairGeometry, rotations: np.ndarray, translations: np.ndarray) -> np.ndarray:
+    """Per pose ``[K, len(FEATURES)]`` of ``target ≈ source @ R.T + t`` (``[K, 3, 3]``, ``[K, 3]``).
+
+    >>> rng = np.random.default_rng(0); pts = rng.normal(size=(200, 3)); n = pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    >>> g = PairGeometry.of(pts, pts + 1.0, n, n, 0.1)
+    >>> f = pose_features(g, np.eye(3)[None], np.ones((1, 3)))
+    >>> f.shape, bool(f[0, 0] == 1.0)  # every point of an exact copy lies within half a spacing
+    ((1, 34), True)
+    """
+    rows = []
+    for R, t in zip(np.asarray(rotations, dtype=np.float64), np.asarray(translations, dtype=np.float64)):
+        moved, back = pair.source @ R.T + t, (pair.target - t) @ R
+        cols, near = [], []
+        for pts, tree, other, normals_other, normals_own, graph in (
+            (moved, pair.trees[1], pair.target, pair.target_normals, pair.source_normals @ R.T, pair.graphs[0]),
+            (back, pair.trees[0], pair.source, pair.source_normals, pair.target_normals @ R, pair.graphs[1]),
+        ):
+            d, i = tree.query(pts)
+            plane = np.abs(((pts - other[i]) * normals_other[i]).sum(axis=1))
+            cols += [np.mean(d[:, None] / pair.spacing <= DISTANCE_EDGES, axis=0), np.mean(plane[:, None] / pair.spacing <= DISTANCE_EDGES, axis=0)]
+            matched = d / pair.spacing <= MATCHED
+            cos = np.abs((normals_own * normals_other[i]).sum(axis=1))[matched]
+            crossing = (matched[:, None] != matched[graph]).mean() if len(graph) else 0.0
+            near.append([cos.mean() if len(cos) else 0.0, np.mean(cos > NORMALS_AGREE) if len(cos) else 0.0, crossing])
+        rows.append(np.concatenate(cols + [np.asarray(v, dtype=np.float64) for v in near]))
+    return np.asarray(rows).reshape(len(rows), len(FEATURES))
+
+
+@dataclass(frozen=True)
+class Judge:
+    """A small network over :func:`pose_features` (and their differences to the pair's best value of each):
+    a score per pose, higher is better. Fitted by ``benchmarks/judge_fit.py``; weights as ``.npz``."""
+
+    layers: tuple[tuple[np.ndarray, np.ndarray], ...]  # (weight [in, out], bias [out]) each; ReLU between
+    mean: np.ndarray
+    scale: np.ndarray
+
+    @classmethod
+    def load(cls, path: str | Path) -> Judge:
+        with np.load(path) as z:
+            n = sum(1 for k in z.files if k.startswith("w"))
+            return cls(tuple((z[f"w{i}"], z[f"b{i}"]) for i in range(n)), z["mean"], z["scale"])
+
+    def save(self, path: str | Path, **meta: str) -> None:
+        arrays = {f"w{i}": w for i, (w, _) in enumerate(self.layers)} | {f"b{i}": b for i, (_, b) in enumerate(self.layers)}
+        np.savez(path, mean=self.mean, scale=self.scale, **arrays, **{k: np.array(v) for k, v in meta.items()})
+
+    def scores(self, features: np.ndarray) -> np.ndarray:
+        """``[K]`` scores of one pair's poses ``[K, len(FEATURES)]``."""
+        return self.network(judge_inputs(features))
+
+    def network(self, inputs: np.ndarray) -> np.ndarray:
+        """``[K]`` scores of :func:`judge_inputs` ``[K, 2 len(FEATURES)]``."""
+        h = (inputs - self.mean) / self.scale
+        for i, (w, b) in enumerate(self.layers):
+            h = h @ w + b
+            if i < len(self.layers) - 1:
+                h = np.maximum(h, 0.0)
+        return h[:, 0]
+
+
+@functools.cache
+def shipped_judge() -> Judge:
+    """The judge shipped in ``equivreg/weights/judge.npz`` (its card: ``judge.md`` beside it)."""
+    return Judge.load(Path(__file__).resolve().parent.parent / "weights" / "judge.npz")
+
+
+def judge_inputs(features: np.ndarray) -> np.ndarray:
+    """The judge's inputs of one pair's poses: the features and their differences to the pair's largest."""
+    return np.concatenate([features, features - features.max(axis=0)], axis=1)

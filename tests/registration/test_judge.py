@@ -1,0 +1,103 @@
+import numpy as np
+import pytest
+
+from equivreg import InputError, register
+from equivreg.cloud import estimate_normals, point_spacing
+from equivreg.registration import RegistrationOptions, rank, verify
+from equivreg.registration.judge import FEATURES, Judge, PairGeometry, pose_features, shipped_judge
+
+from ..conftest import asymmetric_cloud, rotated
+from .test_stages import _terrain_crops
+
+
+def _egg(n: int, seed: int) -> np.ndarray:
+    """A surface without symmetry (an ellipsoid stretched on one side): normals well defined everywhere."""
+    d = np.random.default_rng(seed).normal(size=(n, 3))
+    egg = d / np.linalg.norm(d, axis=1, keepdims=True) * [3.0, 2.0, 1.0]
+    egg[:, 0] *= np.where(egg[:, 0] > 0, 2.0, 1.0)
+    return egg
+
+
+def _geometry(src: np.ndarray, tgt: np.ndarray) -> PairGeometry:
+    return PairGeometry.of(src, tgt, estimate_normals(src), estimate_normals(tgt), point_spacing(tgt))
+
+
+def test_pose_features_do_not_depend_on_where_the_pair_lies():
+    """Turning and shifting the target (each pose and the target's normals with it) leaves every feature
+    as it was; with its normals estimated again (Open3D's are not exactly equivariant), nearly so."""
+    src = _egg(400, seed=1)
+    tgt, R, t = rotated(_egg(400, seed=2), seed=3)
+    G, shift = rotated(np.eye(3), seed=4)[1], np.array([2.0, -1.0, 0.5])
+    poses_R, poses_t = np.stack([R, np.eye(3)]), np.stack([t, np.zeros(3)])
+    n_s, n_t = estimate_normals(src), estimate_normals(tgt)
+    plain = pose_features(PairGeometry.of(src, tgt, n_s, n_t, point_spacing(tgt)), poses_R, poses_t)
+    turned = PairGeometry.of(src, tgt @ G.T + shift, n_s, n_t @ G.T, point_spacing(tgt))
+    assert plain.shape == (2, len(FEATURES))
+    assert np.allclose(plain, pose_features(turned, G @ poses_R, poses_t @ G.T + shift), atol=1e-9)
+    again = pose_features(_geometry(src, tgt @ G.T + shift), G @ poses_R, poses_t @ G.T + shift)
+    assert np.abs(plain - again).max() < 0.03
+
+
+def test_a_right_pose_matches_more_points_than_a_wrong_one():
+    src = _egg(400, seed=5)
+    tgt, R, t = rotated(src, seed=6)
+    right, wrong = pose_features(_geometry(src, tgt), np.stack([R, np.eye(3)]), np.stack([t, np.zeros(3)]))
+    within = FEATURES.index("forward distance ≤ 1")
+    assert right[within] == 1.0 and wrong[within] < 0.5
+
+
+def test_judge_round_trips_and_rank_keeps_its_choice(tmp_path):
+    rng = np.random.default_rng(0)
+    width = 2 * len(FEATURES)
+    judge = Judge(((rng.normal(size=(width, 4)), rng.normal(size=4)), (rng.normal(size=(4, 1)), np.zeros(1))),
+                  np.zeros(width), np.ones(width))
+    judge.save(tmp_path / "j.npz", recipe="test")
+    again = Judge.load(tmp_path / "j.npz")
+    x = rng.normal(size=(5, len(FEATURES)))
+    assert np.allclose(judge.scores(x), again.scores(x)) and again.scores(x).shape == (5,)
+    src = asymmetric_cloud(300, seed=7)
+    rots = np.stack([np.eye(3)] * 3)
+    prefer = np.array([0.0, 2.0, 1.0])
+    assert rank(src, src, rots, np.zeros((3, 3)), prefer=prefer).best == 1  # not the first of three equal fits
+
+
+def test_verify_asks_the_judge_only_when_the_fit_is_poor():
+    """An exact copy fits: the judge is never consulted. A poor fit that widens lets it choose."""
+    asked, avoid = [], []
+
+    class Recording:  # prefers any pose but the one in ``avoid``
+        def scores(self, features: np.ndarray) -> np.ndarray:
+            asked.append(len(features))
+            return -np.isin(np.arange(len(features)), avoid).astype(float)
+
+    src = asymmetric_cloud(300, seed=8)
+    tgt, R, _ = rotated(src, seed=9)
+    kept = verify(src, tgt, np.stack([np.eye(3), R]), judge=Recording(), propose=lambda s, t, n: _no_proposals())
+    assert not kept.widened and not asked and kept.best == 1
+    crop_s, crop_t, turn = _terrain_crops(5)  # every frame rotation fits poorly
+    starts = np.stack([np.eye(3), turn])
+    fit = verify(crop_s, crop_t, starts, propose=lambda s, t, n: _no_proposals())
+    avoid.append(fit.best)
+    judged = verify(crop_s, crop_t, starts, judge=Recording(), propose=lambda s, t, n: _no_proposals())
+    assert judged.widened and asked == [2] and judged.best == 1 - fit.best
+
+
+def _no_proposals():
+    from equivreg.registration import Proposal
+
+    return Proposal(np.zeros((0, 4, 4)))
+
+
+def test_the_shipped_judge_loads_and_judging_is_checked():
+    judge = shipped_judge()
+    assert judge.mean.shape == (2 * len(FEATURES),)
+    assert RegistrationOptions(judging="fit").judging.value == "fit"
+    with pytest.raises(InputError, match="judging"):
+        RegistrationOptions(judging="vote")
+
+
+def test_judging_fit_is_the_plain_fit_where_the_fit_is_good():
+    src = asymmetric_cloud(400, seed=10)
+    tgt, R, t = rotated(src, seed=11)
+    learned, fit = register(src, tgt, model="init:tiny"), register(src, tgt, model="init:tiny", judging="fit")
+    assert np.allclose(learned.transformation, fit.transformation)
