@@ -17,7 +17,7 @@ from .conftest import asymmetric_cloud, rotated
 from .test_io import POINT_FORMATS, write_points
 
 JSON_KEYS = {"source", "target", "transformation", "rotation", "translation", "quaternion", "fitness", "inlier_rmse", "seconds",
-             "hypothesis", "fit", "runner_up", "ambiguous", "encoded"}
+             "hypothesis", "fit", "runner_up", "ambiguous", "encoded", "judged"}
 
 
 def run(capsys, *argv):

@@ -132,9 +132,10 @@ def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparser
         "encoded (whether they were), seconds, points, hypothesis (features, axes, search or descriptors: "
         "which hypothesis --align kept), fit (its trimmed mean point-to-plane distance, input units; nearest-neighbour "
         f"distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least {defaults.DISTINCT_DEG:g} deg "
-        "away, or null when no other pose came close enough to be refined to the end: a ratio near 1 means another pose fits as well, e.g. a symmetric shape), ambiguous (the runner-up fits "
-        "nearly as well: a warning goes to stderr), reliable (not ambiguous, enough fitness, a tight inlier RMSE: "
-        "equivreg.registration.defaults; else a warning), fit_points (points of each cloud fitness and inlier_rmse were measured on), icp_on_every_point (whether ICP refined the kept pose on every point, up to 12k: --refine icp, or the default where both inputs have more than --points' default 1024), searched (whether more than the first hypotheses were compared: a poor fit's descriptor poses, or --align search).\n"
+        "away, or null when no other pose came close enough to be refined to the end: a ratio near 1 means another pose fits as well, e.g. a symmetric shape; "
+        "where the learned judge chose, the distinct pose it scores highest and judge_margin, how far below the kept pose), ambiguous (the runner-up fits "
+        f"nearly as well, or is judged within {defaults.JUDGE_MARGIN:g} of the kept pose: a warning goes to stderr), reliable (not ambiguous, enough fitness, a tight inlier RMSE: "
+        "equivreg.registration.defaults; else a warning), fit_points (points of each cloud fitness and inlier_rmse were measured on), icp_on_every_point (whether ICP refined the kept pose on every point, up to 12k: --refine icp, or the default where both inputs have more than --points' default 1024), searched (whether more than the first hypotheses were compared: a poor fit's descriptor poses, or --align search), judged (whether the learned judge of fit chose among the poses: a poor fit, see --judging).\n"
         "--pairs CSV: header 'source,target'; relative paths are taken from the CSV's folder; "
         "each pair's line prints as soon as its batch is done, in input order (JSON adds the CSV line number as 'line'); "
         "a row that cannot be registered prints {line, source, target, error} instead and the others go on; the exit "
@@ -330,9 +331,11 @@ def _print_text(res) -> None:  # noqa: ANN001
           f"inlier RMSE: {res.inlier_rmse:.4g}   time: {res.seconds:.3f} s")
     kind = "nearest-neighbour" if d.refine.value == "none" else "point-to-plane"
     finish = ", then ICP on every point" if d.icp_on_every_point and d.refine.value == "fast" else ""
-    print(f"hypothesis kept: {d.hypothesis} ({d.align.value}, refine {d.refine.value}{finish})   fit (mean {kind} distance): {d.fit:.4g}")
+    judged = ", chosen by the learned judge of fit" if d.judged else ""
+    print(f"hypothesis kept: {d.hypothesis} ({d.align.value}, refine {d.refine.value}{finish}{judged})   fit (mean {kind} distance): {d.fit:.4g}")
     if d.runner_up is not None:
-        print(f"runner-up pose: {d.runner_up.angle_deg:.1f} deg away, fit ratio {d.runner_up.fit_ratio:.3f} (1 = fits as well)")
+        margin = "" if d.runner_up.judge_margin is None else f", judged {d.runner_up.judge_margin:.2f} below the kept pose (0 = as likely)"
+        print(f"runner-up pose: {d.runner_up.angle_deg:.1f} deg away, fit ratio {d.runner_up.fit_ratio:.3f} (1 = fits as well){margin}")
     print(f"reliable: {'yes' if res.reliable else 'NO (ambiguous, little overlap or a loose fit: look at it)'}")
     if d.encoded:
         print(f"features: conditioning {res.feature_conditioning:.3f}, residual {res.residual:.2e}")
@@ -352,10 +355,11 @@ def _print_pair_line(res) -> None:  # noqa: ANN001
 def _warn_result(res) -> None:  # noqa: ANN001
     runner = res.diagnostics.runner_up
     if res.ambiguous:
+        how = (f"fits nearly as well (fit ratio {runner.fit_ratio:.2f})" if runner.judge_margin is None
+               else f"is judged nearly as likely (margin {runner.judge_margin:.2f})")
         _warn(
-            f"{res.source} -> {res.target}: ambiguous: a pose {runner.angle_deg:.0f} deg away fits nearly as well "
-            f"(fit ratio {runner.fit_ratio:.2f}); the shape looks symmetric, so the rotation may be one of several "
-            "that fit equally well"
+            f"{res.source} -> {res.target}: ambiguous: a pose {runner.angle_deg:.0f} deg away {how}; the shape looks "
+            "symmetric or the overlap is small, so the rotation may be one of several"
         )
     elif not res.reliable:
         _warn(

@@ -101,3 +101,33 @@ def test_judging_fit_is_the_plain_fit_where_the_fit_is_good():
     tgt, R, t = rotated(src, seed=11)
     learned, fit = register(src, tgt, model="init:tiny"), register(src, tgt, model="init:tiny", judging="fit")
     assert np.allclose(learned.transformation, fit.transformation)
+
+
+def test_a_poor_fit_is_judged_and_the_result_says_so():
+    src, tgt, _ = _terrain_crops(5)
+    learned, fit = register(src, tgt, model="init:tiny"), register(src, tgt, model="init:tiny", judging="fit")
+    assert learned.diagnostics.searched and learned.diagnostics.judged and learned.to_dict()["judged"] is True
+    assert fit.diagnostics.searched and not fit.diagnostics.judged
+    exact = register(src, src, model="init:tiny")
+    assert not exact.diagnostics.searched and not exact.diagnostics.judged
+
+
+def test_a_judged_result_is_ambiguous_by_the_judges_margin():
+    """``verify``'s runner-up of a judged pair is the distinct pose the judge scores highest, with its
+    margin; a result is ambiguous where that margin is below ``JUDGE_MARGIN``, whatever the fit ratio."""
+    import dataclasses
+
+    from equivreg.registration import RunnerUp, defaults
+
+    class Ranked:  # scores each pose by its index: the last one is kept, the one before is the runner-up
+        def scores(self, features: np.ndarray) -> np.ndarray:
+            return np.arange(len(features), dtype=float)
+
+    src, tgt, turn = _terrain_crops(5)
+    starts = np.stack([np.eye(3), turn, turn @ rotated(np.eye(3), seed=12)[1]])
+    v = verify(src, tgt, starts, judge=Ranked(), propose=lambda s, t, n: _no_proposals())
+    assert v.judged and v.best == 2 and len(v.runner_up) == 3 and v.runner_up[2] > 0.0
+    res = register(src, src, model="init:tiny")
+    for margin, ambiguous in ((defaults.JUDGE_MARGIN / 2, True), (2 * defaults.JUDGE_MARGIN, False)):
+        judged = dataclasses.replace(res, diagnostics=dataclasses.replace(res.diagnostics, runner_up=RunnerUp(0.1, 90.0, margin)))
+        assert judged.ambiguous is ambiguous and judged.to_dict()["runner_up"]["judge_margin"] == margin

@@ -11,7 +11,7 @@ __all__ = [
     "POINTS", "FPS_POOL", "BATCH_SIZE", "MAX_ENCODED_POINTS", "MAX_COORDINATE", "MAX_SEED", "MIN_GAP", "SPIN_GAP",
     "SPINS", "SEARCH_BASES", "SEARCH_POOL", "SEARCH_FIT", "FPFH_RADIUS", "FPFH_NEIGHBOURS", "DESCRIPTOR_POSES",
     "RANSAC_TRIALS", "RANSAC_DRAWS", "EDGE_SIMILARITY", "RANSAC_INLIER", "DESCRIPTOR_POINTS", "DESCRIPTOR_POOL", "SUPPORT_TIE", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "CAP_AFTER",
-    "MATCH_CAP", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO", "FIT_FLOOR", "ICP_THRESHOLD",
+    "MATCH_CAP", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO", "JUDGE_MARGIN", "FIT_FLOOR", "ICP_THRESHOLD",
     "ICP_MAX_ITERATIONS", "ICP_POSES", "DENSE_ICP_POSES", "FINISH_POINTS", "ICP_NORMAL_NEIGHBOURS", "ICP_POINTS", "ICP_TRANSLATION_EPS",
     "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE", "RELIABLE_RMSE_SURFACE", "SURFACE_FIT_POINTS",
 ]
@@ -94,6 +94,9 @@ DISTINCT_DEG = 10.0
 TIE_RATIO = 0.97
 #: A runner-up fit ratio from which the kept pose is flagged ``ambiguous``.
 AMBIGUOUS_RATIO = 0.9
+#: Where the learned judge chose: a runner-up it scores within this of the kept pose flags it ``ambiguous``
+#: (on its 1,998 training pairs: 42 % of the wrong picks flagged, 8 % of the right ones; docs/tuning.md).
+JUDGE_MARGIN = 0.5
 #: Fits below this fraction of the target's RMS radius are equal (exact copies fit to ~1e-16 of it):
 #: they are tied, not ranked by rounding.
 FIT_FLOOR = 1e-9

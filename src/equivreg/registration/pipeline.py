@@ -217,7 +217,8 @@ def _result(i: int, chosen: _Chosen, sampled: Sampled, features: PairFeatures | 
                               refine=options.refine, hypothesis=names[verified.hypothesis], fit=verified.scores[verified.best],
                               searched=verified.widened or options.align is Align.SEARCH, runner_up=None if runner is None else RunnerUp(*runner),
                               global_rotation=before[0], global_translation=before[1], fit_points=chosen.fit_points,
-                              icp_on_every_point=chosen.icp_on_every_point, encoded=features is not None)
+                              icp_on_every_point=chosen.icp_on_every_point, encoded=features is not None,
+                              judged=verified.judged)
     s = resid = conditioning = None
     if features is not None:
         s, q_src, q_tgt = features.singular_values, features.source, features.target

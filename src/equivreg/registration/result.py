@@ -19,13 +19,16 @@ __all__ = ["RunnerUp", "Diagnostics", "RegistrationResult"]
 
 @dataclass(frozen=True)
 class RunnerUp:
-    """The best-fitting pose at least :data:`~equivreg.registration.defaults.DISTINCT_DEG` from the kept one."""
+    """The best-fitting pose at least :data:`~equivreg.registration.defaults.DISTINCT_DEG` from the kept one
+    (where the learned judge chose, :attr:`Diagnostics.judged`: the one it scores highest)."""
 
     #: kept fit / its fit, in ``(0, 1]`` (slightly above 1 when point distances broke a tie): near 1,
     #: another pose fits as well (a symmetric shape)
     fit_ratio: float
     #: how far it lies from the kept rotation
     angle_deg: float
+    #: where the judge chose: its score of the kept pose minus this one's (near 0: it could not tell them apart)
+    judge_margin: float | None = None
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,9 @@ class Diagnostics:
     #: whether the pair's learned features were computed (:class:`~equivreg.registration.Features`;
     #: ``False``: the principal frames were well defined, the feature diagnostics of the result are ``None``)
     encoded: bool = True
+    #: whether the learned judge of fit chose the kept pose among the polished ones (a poor fit, with
+    #: ``judging="learned"``: :mod:`~equivreg.registration.judge`), not the best fit
+    judged: bool = False
 
     @property
     def surface_fit(self) -> bool:
@@ -68,8 +74,9 @@ class Diagnostics:
         return {
             "model": self.model, "points": list(self.points), "votes": list(self.votes), "align": self.align.value,
             "fit_points": list(self.fit_points or self.points), "icp_on_every_point": self.icp_on_every_point, "encoded": self.encoded,
-            "refine": self.refine.value, "hypothesis": self.hypothesis, "fit": self.fit, "searched": self.searched,
-            "runner_up": None if self.runner_up is None else {"fit_ratio": self.runner_up.fit_ratio, "angle_deg": self.runner_up.angle_deg},
+            "judged": self.judged, "refine": self.refine.value, "hypothesis": self.hypothesis, "fit": self.fit, "searched": self.searched,
+            "runner_up": None if self.runner_up is None else {"fit_ratio": self.runner_up.fit_ratio, "angle_deg": self.runner_up.angle_deg,
+                                                              "judge_margin": self.runner_up.judge_margin},
         }
 
 
@@ -134,8 +141,11 @@ class RegistrationResult:
     @property
     def ambiguous(self) -> bool:
         """Another pose at least ``DISTINCT_DEG`` away fits nearly as well (runner-up fit ratio ≥
-        ``AMBIGUOUS_RATIO``): the shape looks symmetric, and the rotation may be any of its symmetric poses."""
+        ``AMBIGUOUS_RATIO``): the shape looks symmetric, and the rotation may be any of its symmetric poses.
+        Where the learned judge chose: it scored another such pose within ``JUDGE_MARGIN`` of the kept one."""
         runner = self.diagnostics.runner_up
+        if runner is not None and runner.judge_margin is not None:
+            return runner.judge_margin < defaults.JUDGE_MARGIN
         return runner is not None and runner.fit_ratio >= defaults.AMBIGUOUS_RATIO
 
     @property
@@ -190,4 +200,5 @@ class RegistrationResult:
             "fit_points": diag["fit_points"],
             "icp_on_every_point": diag["icp_on_every_point"],
             "encoded": diag["encoded"],
+            "judged": diag["judged"],
         }

@@ -122,14 +122,17 @@ class Verified:
     #: one: ratio = kept fit / its fit, in ``(0, 1]`` (up to ``1 / TIE_RATIO`` when point
     #: distances broke a tie); near 1 means another pose fits as well (a symmetric shape: the
     #: rotation is ambiguous). ``None`` when every pose agrees with the kept one. After ``verify``'s
-    #: ``refine``, among the refined poses only.
-    runner_up: tuple[float, float] | None
+    #: ``refine``, among the refined poses only. Where ``rank``'s ``prefer`` chose: ``(fit ratio, angle,
+    #: margin)`` of the distinct pose it scores highest.
+    runner_up: tuple[float, ...] | None
     #: whether ``verify``'s ``widen`` rotations (and ``propose`` poses) were polished and ranked too (a poor fit).
     widened: bool = False
     #: how many poses ``verify``'s ``propose`` added (they follow ``rotations`` and ``widen``).
     proposed: int = 0
     #: ``[4, 4]``: the kept hypothesis as it started, before any refinement (``None`` from :func:`rank`).
     start: np.ndarray | None = None
+    #: whether the kept pose is the one ``rank``'s ``prefer`` scored highest (``verify``'s judge), not the best fit.
+    judged: bool = False
 
 
 def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray, *,
@@ -143,7 +146,8 @@ def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translat
     a third as many matches). ``eligible`` ``[K]`` (booleans, at least one true): only those poses are
     scored and compete (the others' scores are ``inf``; e.g. the ones the polish pruned). ``prefer``
     ``[K]``: the kept pose is the competing one that scores highest by it instead (e.g. the learned
-    judge's scores, :mod:`~equivreg.registration.judge`), its runner-up still judged by fit."""
+    judge's scores, :mod:`~equivreg.registration.judge`), and so is its runner-up (its fit ratio, angle
+    and the margin by which ``prefer`` ranks it below the kept pose)."""
     rotations, translations = np.asarray(rotations, dtype=np.float64), np.asarray(translations, dtype=np.float64)
     scored = np.arange(len(rotations)) if eligible is None else np.flatnonzero(eligible)
     _, some = select(source, target, list(rotations[scored]), list(translations[scored]), max_points=max_points, normals=normals)
@@ -158,5 +162,11 @@ def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translat
         _, point_scores = select(source, target, list(rotations[tied]), list(translations[tied]), max_points=max_points)
         best = tied[int(np.argmin(point_scores))]
     angles = rotation_error_deg(torch.from_numpy(rotations), torch.from_numpy(rotations[best]).expand(len(rotations), 3, 3)).tolist()
-    others = [((scores[best] + floor) / (scores[k] + floor), angles[k]) for k in candidates if angles[k] >= defaults.DISTINCT_DEG]
-    return Verified(rotations, translations, scores, int(best), int(best), max(others) if others else None)
+    distinct = [k for k in candidates if angles[k] >= defaults.DISTINCT_DEG]
+    runner: tuple[float, ...] | None = None
+    if distinct and prefer is None:
+        runner = max(((scores[best] + floor) / (scores[k] + floor), angles[k]) for k in distinct)
+    elif distinct:  # the judge's runner-up, and how far it scored below the kept pose
+        k = max(distinct, key=prefer.__getitem__)
+        runner = ((scores[best] + floor) / (scores[k] + floor), angles[k], float(prefer[best] - prefer[k]))
+    return Verified(rotations, translations, scores, int(best), int(best), runner, judged=prefer is not None)

@@ -87,11 +87,7 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         pruned ones cannot win: 4 of 15 poses are left on noisy ModelNet40 pairs); with it, every
         pose is scored, as ``refine`` takes the best distinct ones in the order of their scores."""
         eligible = refined if refine is None and support is None else None
-        prefer = None
-        if judge is not None and widened:
-            scored = np.ones(len(R), dtype=bool) if eligible is None else eligible
-            prefer = np.full(len(R), -np.inf)
-            prefer[scored] = judge.scores(pose_features(geometry(), R[scored], t[scored]))
+        prefer = _judged(judge, geometry(), R, t, eligible) if judge is not None and widened else None
         if support is not None:
             return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, support=support(poses(R, t)), prefer=prefer)
         return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, eligible=eligible, prefer=prefer)
@@ -129,6 +125,14 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         ranked = ranking(R, t, None)
     kept = int(origin[ranked.best])
     return dataclasses.replace(ranked, hypothesis=kept, widened=widened, proposed=proposed, start=starts[kept])
+
+
+def _judged(judge: Judge, pair: PairGeometry, R: np.ndarray, t: np.ndarray, eligible: np.ndarray | None) -> np.ndarray:
+    """``[K]``: the judge's score of each pose ``R``, ``t`` that competes (``eligible``; all where ``None``), ``-inf`` elsewhere."""
+    scored = np.ones(len(R), dtype=bool) if eligible is None else eligible
+    scores = np.full(len(R), -np.inf)
+    scores[scored] = judge.scores(pose_features(pair, R[scored], t[scored]))
+    return scores
 
 
 def _best_distinct(ranked: Verified, centre: np.ndarray, count: int, shift: float) -> np.ndarray:
