@@ -95,8 +95,9 @@ TIE_RATIO = 0.97
 #: A runner-up fit ratio from which the kept pose is flagged ``ambiguous``.
 AMBIGUOUS_RATIO = 0.9
 #: Where the learned judge chose: a runner-up it scores within this of the kept pose flags it ``ambiguous``
-#: (on its 1,998 training pairs: 42 % of the wrong picks flagged, 8 % of the right ones; docs/tuning.md).
-JUDGE_MARGIN = 0.5
+#: (on 1,098 of its training pairs 82 % of its wrong picks flagged and 25 % of its right ones, where the fit
+#: ratio's AMBIGUOUS_RATIO flagged 74 % and 32 %; docs/tuning.md).
+JUDGE_MARGIN = 1.5
 #: Fits below this fraction of the target's RMS radius are equal (exact copies fit to ~1e-16 of it):
 #: they are tied, not ranked by rounding.
 FIT_FLOOR = 1e-9
