@@ -70,23 +70,33 @@ def pose_features(pair: PairGeometry, rotations: np.ndarray, translations: np.nd
     >>> f.shape, bool(f[0, 0] == 1.0)  # every point of an exact copy lies within half a spacing
     ((1, 34), True)
     """
-    rows = []
-    for R, t in zip(np.asarray(rotations, dtype=np.float64), np.asarray(translations, dtype=np.float64)):
-        moved, back = pair.source @ R.T + t, (pair.target - t) @ R
-        cols, near = [], []
-        for pts, tree, other, normals_other, normals_own, graph in (
-            (moved, pair.trees[1], pair.target, pair.target_normals, pair.source_normals @ R.T, pair.graphs[0]),
-            (back, pair.trees[0], pair.source, pair.source_normals, pair.target_normals @ R, pair.graphs[1]),
-        ):
-            d, i = tree.query(pts)
-            plane = np.abs(((pts - other[i]) * normals_other[i]).sum(axis=1))
-            cols += [np.mean(d[:, None] / pair.spacing <= DISTANCE_EDGES, axis=0), np.mean(plane[:, None] / pair.spacing <= DISTANCE_EDGES, axis=0)]
-            matched = d / pair.spacing <= MATCHED
-            cos = np.abs((normals_own * normals_other[i]).sum(axis=1))[matched]
-            crossing = (matched[:, None] != matched[graph]).mean() if len(graph) else 0.0
-            near.append([cos.mean() if len(cos) else 0.0, np.mean(cos > NORMALS_AGREE) if len(cos) else 0.0, crossing])
-        rows.append(np.concatenate(cols + [np.asarray(v, dtype=np.float64) for v in near]))
-    return np.asarray(rows).reshape(len(rows), len(FEATURES))
+    R = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
+    t = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
+    forward = _one_way(np.einsum("kij,nj->kni", R, pair.source) + t[:, None], np.einsum("kij,nj->kni", R, pair.source_normals),
+                       pair, 1)
+    backward = _one_way(np.einsum("kmj,kji->kmi", pair.target[None] - t[:, None], R), np.einsum("mj,kji->kmi", pair.target_normals, R),
+                        pair, 0)
+    return np.concatenate([forward[0], backward[0], forward[1], backward[1]], axis=1)
+
+
+def _one_way(points: np.ndarray, normals: np.ndarray, pair: PairGeometry, other: int) -> tuple[np.ndarray, np.ndarray]:
+    """One direction's features of ``K`` poses: one cloud moved into cloud ``other``'s frame, its
+    points and normals ``[K, N, 3]``: the distance shares ``[K, 14]`` and the matched points' ``[K, 3]``."""
+    k, n = points.shape[:2]
+    into, into_normals = (pair.source, pair.source_normals) if other == 0 else (pair.target, pair.target_normals)
+    d, i = pair.trees[other].query(points.reshape(-1, 3))
+    d, i = d.reshape(k, n) / pair.spacing, i.reshape(k, n)
+    plane = np.abs(((points - into[i]) * into_normals[i]).sum(axis=2)) / pair.spacing
+    edges = np.asarray(DISTANCE_EDGES)
+    shares = np.concatenate([(d[..., None] <= edges).mean(axis=1), (plane[..., None] <= edges).mean(axis=1)], axis=1)
+    matched = d <= MATCHED
+    count = matched.sum(axis=1)
+    cos = np.abs((normals * into_normals[i]).sum(axis=2))
+    mean_cos = np.divide((cos * matched).sum(axis=1), count, out=np.zeros(k), where=count > 0)
+    agreeing = np.divide(((cos > NORMALS_AGREE) & matched).sum(axis=1), count, out=np.zeros(k), where=count > 0)
+    graph = pair.graphs[1 - other]
+    crossing = (matched[:, :, None] != matched[:, graph]).mean(axis=(1, 2)) if graph.shape[1] else np.zeros(k)
+    return shares, np.stack([mean_cos, agreeing, crossing], axis=1)
 
 
 @dataclass(frozen=True)
