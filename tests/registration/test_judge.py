@@ -3,7 +3,7 @@ import pytest
 
 from equivreg import InputError, register
 from equivreg.cloud import estimate_normals, point_spacing
-from equivreg.registration import RegistrationOptions, rank, verify
+from equivreg.registration import RegistrationOptions, defaults, rank, verify
 from equivreg.registration.judge import FEATURES, Judge, PairGeometry, pose_features, shipped_judge
 
 from ..conftest import asymmetric_cloud, rotated
@@ -57,8 +57,12 @@ def test_judge_round_trips_and_rank_keeps_its_choice(tmp_path):
     assert np.allclose(judge.scores(x), again.scores(x)) and again.scores(x).shape == (5,)
     src = asymmetric_cloud(300, seed=7)
     rots = np.stack([np.eye(3)] * 3)
-    prefer = np.array([0.0, 2.0, 1.0])
+    over = defaults.JUDGE_OVERRIDE
+    prefer = np.array([0.0, over + 1.0, 1.0])
     assert rank(src, src, rots, np.zeros((3, 3)), prefer=prefer).best == 1  # not the first of three equal fits
+    within = np.array([0.0, over, 0.5])  # preferred, but not by more than JUDGE_OVERRIDE: the fit's choice stays
+    kept = rank(src, src, rots, np.zeros((3, 3)), prefer=within)
+    assert kept.best == 0 and kept.judged
 
 
 def test_verify_asks_the_judge_only_when_the_fit_is_poor():
@@ -68,7 +72,7 @@ def test_verify_asks_the_judge_only_when_the_fit_is_poor():
     class Recording:  # prefers any pose but the one in ``avoid``
         def scores(self, features: np.ndarray) -> np.ndarray:
             asked.append(len(features))
-            return -np.isin(np.arange(len(features)), avoid).astype(float)
+            return -10.0 * np.isin(np.arange(len(features)), avoid)
 
     src = asymmetric_cloud(300, seed=8)
     tgt, R, _ = rotated(src, seed=9)
@@ -105,6 +109,9 @@ def test_judging_fit_is_the_plain_fit_where_the_fit_is_good():
 
 def test_a_poor_fit_is_judged_and_the_result_says_so():
     src, tgt, _ = _terrain_crops(5)
+    dense = register(src, tgt, model="init:tiny")  # ~2000 points: the proposals' support judges, not the judge
+    assert dense.diagnostics.searched and not dense.diagnostics.judged
+    src, tgt = src[::3], tgt[::3]
     learned, fit = register(src, tgt, model="init:tiny"), register(src, tgt, model="init:tiny", judging="fit")
     assert learned.diagnostics.searched and learned.diagnostics.judged and learned.to_dict()["judged"] is True
     assert fit.diagnostics.searched and not fit.diagnostics.judged
@@ -117,11 +124,11 @@ def test_a_judged_result_is_ambiguous_by_the_judges_margin():
     margin; a result is ambiguous where that margin is below ``JUDGE_MARGIN``, whatever the fit ratio."""
     import dataclasses
 
-    from equivreg.registration import RunnerUp, defaults
+    from equivreg.registration import RunnerUp
 
     class Ranked:  # scores each pose by its index: the last one is kept, the one before is the runner-up
         def scores(self, features: np.ndarray) -> np.ndarray:
-            return np.arange(len(features), dtype=float)
+            return 10.0 * np.arange(len(features))
 
     src, tgt, turn = _terrain_crops(5)
     starts = np.stack([np.eye(3), turn, turn @ rotated(np.eye(3), seed=12)[1]])

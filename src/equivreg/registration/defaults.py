@@ -11,7 +11,7 @@ __all__ = [
     "POINTS", "FPS_POOL", "BATCH_SIZE", "MAX_ENCODED_POINTS", "MAX_COORDINATE", "MAX_SEED", "MIN_GAP", "SPIN_GAP",
     "SPINS", "SEARCH_BASES", "SEARCH_POOL", "SEARCH_FIT", "FPFH_RADIUS", "FPFH_NEIGHBOURS", "DESCRIPTOR_POSES",
     "RANSAC_TRIALS", "RANSAC_DRAWS", "EDGE_SIMILARITY", "RANSAC_INLIER", "DESCRIPTOR_POINTS", "DESCRIPTOR_POOL", "SUPPORT_TIE", "POLISH_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "TRIM", "CAP_AFTER",
-    "MATCH_CAP", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO", "JUDGE_MARGIN", "FIT_FLOOR", "ICP_THRESHOLD",
+    "MATCH_CAP", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO", "JUDGE_MARGIN", "JUDGE_OVERRIDE", "FIT_FLOOR", "ICP_THRESHOLD",
     "ICP_MAX_ITERATIONS", "ICP_POSES", "DENSE_ICP_POSES", "FINISH_POINTS", "ICP_NORMAL_NEIGHBOURS", "ICP_POINTS", "ICP_TRANSLATION_EPS",
     "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE", "RELIABLE_RMSE_SURFACE", "SURFACE_FIT_POINTS",
 ]
@@ -98,6 +98,10 @@ AMBIGUOUS_RATIO = 0.9
 #: (on 1,098 of its training pairs 82 % of its wrong picks flagged and 25 % of its right ones, where the fit
 #: ratio's AMBIGUOUS_RATIO flagged 74 % and 32 %; docs/tuning.md).
 JUDGE_MARGIN = 1.5
+#: The judge's choice replaces the best fit only where it scores it more than this above the best fit
+#: (the judge never saw a scene: on 82 3DMatch pairs off the results page it lost 3 of them below 2;
+#: docs/tuning.md, JUDGE_OVERRIDE).
+JUDGE_OVERRIDE = 2.0
 #: Fits below this fraction of the target's RMS radius are equal (exact copies fit to ~1e-16 of it):
 #: they are tied, not ranked by rounding.
 FIT_FLOOR = 1e-9

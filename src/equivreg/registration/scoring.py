@@ -155,12 +155,15 @@ def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translat
     scores[scored] = some
     scores = scores.tolist()
     candidates = scored if support is None else scored[support[scored] >= (1.0 - defaults.SUPPORT_TIE) * np.max(support[scored])]
-    best = min(candidates, key=scores.__getitem__) if prefer is None else max(candidates, key=prefer.__getitem__)
+    best = min(candidates, key=scores.__getitem__)
     floor = defaults.FIT_FLOOR * float(np.sqrt(((target - target.mean(axis=0)) ** 2).sum(axis=1).mean()))
     tied = [int(k) for k in candidates if scores[k] * defaults.TIE_RATIO <= scores[best] + floor]
-    if normals is not None and len(tied) > 1 and prefer is None:  # surfaces cannot tell these apart; the samples may
+    if normals is not None and len(tied) > 1:  # surfaces cannot tell these apart; the samples may
         _, point_scores = select(source, target, list(rotations[tied]), list(translations[tied]), max_points=max_points)
         best = tied[int(np.argmin(point_scores))]
+    if prefer is not None:  # the judge's choice, where it prefers it to the fit's by more than JUDGE_OVERRIDE
+        judged = max(candidates, key=prefer.__getitem__)
+        best = judged if prefer[judged] - prefer[best] > defaults.JUDGE_OVERRIDE else best
     angles = rotation_error_deg(torch.from_numpy(rotations), torch.from_numpy(rotations[best]).expand(len(rotations), 3, 3)).tolist()
     distinct = [k for k in candidates if angles[k] >= defaults.DISTINCT_DEG]
     runner: tuple[float, ...] | None = None

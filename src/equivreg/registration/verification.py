@@ -47,10 +47,12 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     runner-up judged among them too (on a 3DMatch pair the polished pose fitted
     the 1024 scored points better at 7.4° off than ICP's on all 19k at 1.5°). Clouds larger
     than ``max_points`` are used at every ``⌈N / max_points⌉``-th point. ``normals``: of each cloud,
-    ``[N, 3]`` unit vectors where the input had them (``None``: estimated). ``judge``: once widened,
-    every pose is polished to the end (none pruned) and the kept one is the one it scores highest among
-    those competing (:class:`~equivreg.registration.judge.Judge`: on partial pairs the best fit is often
-    a wrong flip that overlaps more).
+    ``[N, 3]`` unit vectors where the input had them (``None``: estimated). ``judge``: once widened
+    by proposals without ``support`` (where they have it, the matches' support judges: dense scans),
+    every pose is polished to the end (none pruned) and the kept one is the one it scores highest
+    among those competing, where it scores it ``JUDGE_OVERRIDE`` above the best fit
+    (:class:`~equivreg.registration.judge.Judge`: on partial pairs the best fit is often a wrong flip
+    that overlaps more).
 
     >>> rng = np.random.default_rng(0); src = rng.normal(size=(300, 3)) * [3, 2, 1]
     >>> R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
@@ -87,9 +89,9 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         pruned ones cannot win: 4 of 15 poses are left on noisy ModelNet40 pairs); with it, every
         pose is scored, as ``refine`` takes the best distinct ones in the order of their scores."""
         eligible = refined if refine is None and support is None else None
-        prefer = _judged(judge, geometry(), R, t, eligible) if judge is not None and widened else None
+        prefer = _judged(judge, geometry(), R, t, eligible) if judge is not None and widened and support is None else None
         if support is not None:
-            return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, support=support(poses(R, t)), prefer=prefer)
+            return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, support=support(poses(R, t)))
         return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, eligible=eligible, prefer=prefer)
 
     @functools.cache
@@ -108,13 +110,14 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         proposed, support = len(found.poses), found.support
         extra = np.concatenate([aligned(turns), np.asarray(found.poses, dtype=np.float64).reshape(-1, 4, 4)])
         capped = np.r_[np.zeros(len(turns), dtype=bool), np.full(proposed, found.capped)]
-        if judge is not None and not refined.all():  # the judge compares every pose polished to the end
+        judging = judge is not None and support is None
+        if judging and not refined.all():  # the judge compares every pose polished to the end
             R[~refined], t[~refined], _ = _polish(src, tgt, starts[~refined, :3, :3], translations=starts[~refined, :3, 3],
                                                   target_normals=scored_normals[1], steps=steps, spacing=spacing, prune=False)
             refined[:] = True
         if len(extra):
             R2, t2, refined2 = _polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1],
-                                       steps=steps, spacing=spacing, capped=capped, prune=judge is None)
+                                       steps=steps, spacing=spacing, capped=capped, prune=not judging)
             starts, R, t, refined = np.r_[starts, extra], np.r_[R, R2], np.r_[t, t2], np.r_[refined, refined2]
         ranked = ranking(R, t, refined)
     origin = np.arange(len(R))
