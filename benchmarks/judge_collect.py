@@ -29,7 +29,6 @@ from equivreg.cloud import estimate_normals
 from equivreg.data.perturb import partial_pair
 from equivreg.data.sources import discover
 from equivreg.evaluate.benchmark import MODELNET10_VOXELS, _mesh_cases, _shift, _unit_mesh, data_root, make_cases
-from equivreg.registration import defaults
 from replay_partial import pair_poses
 
 
@@ -78,7 +77,6 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args()
     warnings.simplefilter("ignore")
-    defaults.PRUNE_AFTER = defaults.POLISH_STEPS  # never pruned: every pose is polished to the end
     rng = np.random.default_rng(a.seed)
     jobs = []
     for split, cases in (("test-partial", make_cases("modelnet-partial", (180.0,), limit=a.limit, seed=0, asymmetric=True)[0]),

@@ -28,7 +28,7 @@ from replay_partial import CRITERIA, agreement, pair_poses
 
 from equivreg.data.perturb import partial_pair
 from equivreg.evaluate.benchmark import _shift, make_cases
-from equivreg.registration import RegistrationOptions, defaults
+from equivreg.registration import RegistrationOptions
 from equivreg.registration.pipeline import prepared_model
 
 NAMES = [*CRITERIA, "descriptors' agreement"]
@@ -88,7 +88,6 @@ def main() -> None:
     a = ap.parse_args()
     warnings.simplefilter("ignore")
     describe = prepared_model(a.descriptors, RegistrationOptions(descriptors="learned"))[2]
-    defaults.PRUNE_AFTER = defaults.POLISH_STEPS  # never pruned: every criterion sees every pose polished
     train = [criteria(c, describe) for c in training_cases(a.train, a.data, a.seed)]
     test = [criteria(c, describe) for c in make_cases("modelnet-partial", (180.0,), limit=a.limit, seed=0, asymmetric=True)[0]]
     ceiling = [np.mean([(err < RIGHT_DEG).any() for _, err in p]) for p in (train, test)]

@@ -93,7 +93,8 @@ def pair_poses(case, describe=None) -> tuple[np.ndarray, np.ndarray, list[dict[s
     starts_R = np.concatenate([rots, found[:, :3, :3]])
     starts_t = np.concatenate([tgt.mean(0) - np.einsum("kij,j->ki", rots, src.mean(0)), found[:, :3, 3]])
     spacing = point_spacing(tgt)
-    R, t, _ = _polish(src, tgt, starts_R, translations=starts_t, target_normals=nt, steps=defaults.POLISH_STEPS, spacing=spacing)
+    R, t, _ = _polish(src, tgt, starts_R, translations=starts_t, target_normals=nt, steps=defaults.POLISH_STEPS, spacing=spacing,
+                      prune=False)  # every criterion sees every pose polished
     tree_s, tree_t = cKDTree(src), cKDTree(tgt)
     dists = []
     for Rk, tk in zip(R, t):
@@ -118,7 +119,6 @@ def main() -> None:
     describe = None
     if a.descriptors:
         describe = prepared_model(a.descriptors, RegistrationOptions(descriptors="learned"))[2]
-    defaults.PRUNE_AFTER = defaults.POLISH_STEPS  # never pruned: every criterion sees every pose polished
     cases, label = make_cases(a.suite, (180.0,), limit=a.limit, seed=a.seed, asymmetric=a.asymmetric)
     pairs = [pair_poses(c, describe) for c in cases]
     print(f"{a.suite}{' --asymmetric' if a.asymmetric else ''}: {label}; 180°, seed {a.seed}")

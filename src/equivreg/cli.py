@@ -104,8 +104,8 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
                    "pair (the feature rotation always a hypothesis, the feature diagnostics always printed)")
     p.add_argument("--judging", choices=("learned", "fit"), default="learned",
                    help="how the kept pose is chosen where even the best polished pose fits poorly (a partial view): "
-                   "learned (default), by the shipped judge of fit (distances both ways, normals' and FPFH agreement, "
-                   "the matched regions' coherence; fitted on ModelNet10 training shapes' partial pairs); fit, the best "
+                   "learned (default), by the shipped judge of fit (distances both ways, the normals' agreement, "
+                   "the matched regions' coherence; where it prefers a pose clearly to the best fit's; fitted on ModelNet10 training shapes' partial pairs); fit, the best "
                    "point-to-plane fit, as where the fit is good")
     p.add_argument("--align", choices=("verify", "features", "axes", "search"), default="verify",
                    help="verify (default): the feature rotation (see --features) and the principal-axes rotations, the one that fits "
@@ -133,9 +133,9 @@ def _register_parser(sub) -> None:  # noqa: ANN001 (argparse's private subparser
         "which hypothesis --align kept), fit (its trimmed mean point-to-plane distance, input units; nearest-neighbour "
         f"distance with --refine none), runner_up (fit_ratio and angle_deg of the best-fitting pose at least {defaults.DISTINCT_DEG:g} deg "
         "away, or null when no other pose came close enough to be refined to the end: a ratio near 1 means another pose fits as well, e.g. a symmetric shape; "
-        "where the learned judge chose, the distinct pose it scores highest and judge_margin, how far below the kept pose), ambiguous (the runner-up fits "
+        "where the learned judge was asked (a poor fit), the distinct pose it scores highest and judge_margin, the kept pose's score minus its), ambiguous (the runner-up fits "
         f"nearly as well, or is judged within {defaults.JUDGE_MARGIN:g} of the kept pose: a warning goes to stderr), reliable (not ambiguous, enough fitness, a tight inlier RMSE: "
-        "equivreg.registration.defaults; else a warning), fit_points (points of each cloud fitness and inlier_rmse were measured on), icp_on_every_point (whether ICP refined the kept pose on every point, up to 12k: --refine icp, or the default where both inputs have more than --points' default 1024), searched (whether more than the first hypotheses were compared: a poor fit's descriptor poses, or --align search), judged (whether the learned judge of fit chose among the poses: a poor fit, see --judging).\n"
+        "equivreg.registration.defaults; else a warning), fit_points (points of each cloud fitness and inlier_rmse were measured on), icp_on_every_point (whether ICP refined the kept pose on every point, up to 12k: --refine icp, or the default where both inputs have more than --points' default 1024), searched (whether more than the first hypotheses were compared: a poor fit's descriptor poses, or --align search), judged (whether the learned judge of fit kept another pose than the best fit's: see --judging).\n"
         "--pairs CSV: header 'source,target'; relative paths are taken from the CSV's folder; "
         "each pair's line prints as soon as its batch is done, in input order (JSON adds the CSV line number as 'line'); "
         "a row that cannot be registered prints {line, source, target, error} instead and the others go on; the exit "
@@ -331,10 +331,11 @@ def _print_text(res) -> None:  # noqa: ANN001
           f"inlier RMSE: {res.inlier_rmse:.4g}   time: {res.seconds:.3f} s")
     kind = "nearest-neighbour" if d.refine.value == "none" else "point-to-plane"
     finish = ", then ICP on every point" if d.icp_on_every_point and d.refine.value == "fast" else ""
-    judged = ", chosen by the learned judge of fit" if d.judged else ""
+    judged = ", chosen by the learned judge of fit over the best fit" if d.judged else ""
     print(f"hypothesis kept: {d.hypothesis} ({d.align.value}, refine {d.refine.value}{finish}{judged})   fit (mean {kind} distance): {d.fit:.4g}")
     if d.runner_up is not None:
-        margin = "" if d.runner_up.judge_margin is None else f", judged {d.runner_up.judge_margin:.2f} below the kept pose (0 = as likely)"
+        margin = ("" if d.runner_up.judge_margin is None
+                  else f", judge's margin {d.runner_up.judge_margin:.2f} (kept pose's score minus its; below {defaults.JUDGE_MARGIN:g}: ambiguous)")
         print(f"runner-up pose: {d.runner_up.angle_deg:.1f} deg away, fit ratio {d.runner_up.fit_ratio:.3f} (1 = fits as well){margin}")
     print(f"reliable: {'yes' if res.reliable else 'NO (ambiguous, little overlap or a loose fit: look at it)'}")
     if d.encoded:

@@ -54,7 +54,7 @@ def plot_registration(source: np.ndarray, target: np.ndarray, result: Registrati
             ax.tick_params(labelsize=7)
         axes[row, 0].legend(loc="upper left", fontsize=8, markerscale=6, framealpha=0.8)
     summary = (f"rotation {result.angle_deg:.1f}°, fitness {result.fitness:.2f}, inlier RMSE {result.inlier_rmse:.3g}"
-               + ("  — ambiguous: another pose fits nearly as well" if result.ambiguous
+               + ("  — ambiguous: another pose fits (or is judged) nearly as well" if result.ambiguous
                   else "" if result.reliable else "  — not reliable: little overlap or a loose fit"))
     fig.suptitle(f"{title}\n{summary}" if title else summary, fontsize=10)
     fig.tight_layout()

@@ -59,10 +59,12 @@ def test_judge_round_trips_and_rank_keeps_its_choice(tmp_path):
     rots = np.stack([np.eye(3)] * 3)
     over = defaults.JUDGE_OVERRIDE
     prefer = np.array([0.0, over + 1.0, 1.0])
-    assert rank(src, src, rots, np.zeros((3, 3)), prefer=prefer).best == 1  # not the first of three equal fits
+    assert rank(src, src, rots, np.zeros((3, 3)), prefer=prefer, prefer_by=over).best == 1  # not the first of three equal fits
     within = np.array([0.0, over, 0.5])  # preferred, but not by more than JUDGE_OVERRIDE: the fit's choice stays
-    kept = rank(src, src, rots, np.zeros((3, 3)), prefer=within)
-    assert kept.best == 0 and kept.judged
+    kept = rank(src, src, rots, np.zeros((3, 3)), prefer=within, prefer_by=over)
+    assert kept.best == 0 and not kept.judged and kept.runner_up is None  # the three poses are one
+    nan = rank(src, src, rots, np.zeros((3, 3)), prefer=np.array([0.0, np.nan, 1.0]))
+    assert nan.best == 2 and nan.judged  # NaN counts as the worst score
 
 
 def test_verify_asks_the_judge_only_when_the_fit_is_poor():
@@ -107,8 +109,11 @@ def test_judging_fit_is_the_plain_fit_where_the_fit_is_good():
     assert np.allclose(learned.transformation, fit.transformation)
 
 
-def test_a_poor_fit_is_judged_and_the_result_says_so():
+def test_a_poor_fit_is_judged_and_the_result_says_so(monkeypatch):
+    """The judge is asked where the fit is poor and no proposals' support judges; ``judged`` says where its
+    choice replaced the best fit's (here forced: any lead replaces it)."""
     src, tgt, _ = _terrain_crops(5)
+    monkeypatch.setattr(defaults, "JUDGE_OVERRIDE", -np.inf)
     dense = register(src, tgt, model="init:tiny")  # ~2000 points: the proposals' support judges, not the judge
     assert dense.diagnostics.searched and not dense.diagnostics.judged
     src, tgt = src[::3], tgt[::3]

@@ -56,8 +56,8 @@ class PairGeometry:
     def of(cls, source: np.ndarray, target: np.ndarray, source_normals: np.ndarray, target_normals: np.ndarray,
            spacing: float) -> PairGeometry:
         trees = (NearestNeighbours(source), NearestNeighbours(target))
-        k = min(GRAPH_NEIGHBOURS + 1, len(source), len(target))
-        graphs = tuple(tree.query(c, k=k)[1][:, 1:] for tree, c in zip(trees, (source, target)))
+        graphs = tuple(tree.query(c, k=min(GRAPH_NEIGHBOURS + 1, len(c)))[1].reshape(len(c), -1)[:, 1:]
+                       for tree, c in zip(trees, (source, target)))
         return cls(source, target, source_normals, target_normals, spacing, trees, graphs)
 
 
@@ -101,7 +101,7 @@ def _one_way(points: np.ndarray, normals: np.ndarray, pair: PairGeometry, other:
 
 @dataclass(frozen=True)
 class Judge:
-    """A small network over :func:`pose_features` (and their differences to the pair's best value of each):
+    """A small network over :func:`pose_features` (and their differences to the pair's largest value of each):
     a score per pose, higher is better. Fitted by ``benchmarks/judge_fit.py``; weights as ``.npz``."""
 
     layers: tuple[tuple[np.ndarray, np.ndarray], ...]  # (weight [in, out], bias [out]) each; ReLU between
@@ -111,8 +111,12 @@ class Judge:
     @classmethod
     def load(cls, path: str | Path) -> Judge:
         with np.load(path) as z:
-            n = sum(1 for k in z.files if k.startswith("w"))
-            return cls(tuple((z[f"w{i}"], z[f"b{i}"]) for i in range(n)), z["mean"], z["scale"])
+            n = sum(1 for k in z.files if k[:1] == "w" and k[1:].isdigit())
+            judge = cls(tuple((z[f"w{i}"], z[f"b{i}"]) for i in range(n)), z["mean"], z["scale"])
+        width = 2 * len(FEATURES)
+        if n == 0 or judge.mean.shape != (width,) or judge.layers[0][0].shape[0] != width or judge.layers[-1][0].shape[1] != 1:
+            raise ValueError(f"{path}: not a judge of today's {len(FEATURES)} pose features (refit: benchmarks/judge_fit.py)")
+        return judge
 
     def save(self, path: str | Path, **meta: str) -> None:
         arrays = {f"w{i}": w for i, (w, _) in enumerate(self.layers)} | {f"b{i}": b for i, (_, b) in enumerate(self.layers)}
@@ -140,4 +144,6 @@ def shipped_judge() -> Judge:
 
 def judge_inputs(features: np.ndarray) -> np.ndarray:
     """The judge's inputs of one pair's poses: the features and their differences to the pair's largest."""
+    if not len(features):
+        return np.zeros((0, 2 * features.shape[1]))
     return np.concatenate([features, features - features.max(axis=0)], axis=1)

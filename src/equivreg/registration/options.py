@@ -84,7 +84,8 @@ class Judging(str, Enum):
     """How the kept pose is chosen among the polished ones where even the best fits poorly (a partial view)."""
 
     #: the learned judge of fit (:mod:`~equivreg.registration.judge`, shipped ``weights/judge.npz``):
-    #: distances both ways, normals' and FPFH agreement, the matched regions' coherence
+    #: distances both ways, the normals' agreement, the matched regions' coherence; its choice replaces
+    #: the best fit's where it scores it ``JUDGE_OVERRIDE`` higher (not where proposals have support)
     LEARNED = "learned"
     #: the best point-to-plane fit, as where the fit is good
     FIT = "fit"

@@ -22,12 +22,13 @@ class RunnerUp:
     """The best-fitting pose at least :data:`~equivreg.registration.defaults.DISTINCT_DEG` from the kept one
     (where the learned judge chose, :attr:`Diagnostics.judged`: the one it scores highest)."""
 
-    #: kept fit / its fit, in ``(0, 1]`` (slightly above 1 when point distances broke a tie): near 1,
-    #: another pose fits as well (a symmetric shape)
+    #: kept fit / its fit, in ``(0, 1]`` (slightly above 1 when point distances broke a tie; above 1
+    #: where the judge kept a pose that fits worse): near 1, another pose fits as well (a symmetric shape)
     fit_ratio: float
     #: how far it lies from the kept rotation
     angle_deg: float
-    #: where the judge chose: its score of the kept pose minus this one's (near 0: it could not tell them apart)
+    #: where the judge was asked: its score of the kept pose minus this one's (near 0: it could not tell
+    #: them apart; negative: it preferred this one, but not by ``JUDGE_OVERRIDE``)
     judge_margin: float | None = None
 
 
@@ -56,8 +57,8 @@ class Diagnostics:
     #: whether the pair's learned features were computed (:class:`~equivreg.registration.Features`;
     #: ``False``: the principal frames were well defined, the feature diagnostics of the result are ``None``)
     encoded: bool = True
-    #: whether the learned judge of fit chose the kept pose among the polished ones (a poor fit, with
-    #: ``judging="learned"``: :mod:`~equivreg.registration.judge`), not the best fit
+    #: whether the learned judge of fit kept another pose than the best fit's (where the fit is poor,
+    #: with ``judging="learned"``: :mod:`~equivreg.registration.judge`)
     judged: bool = False
 
     @property

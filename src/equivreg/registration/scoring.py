@@ -122,8 +122,10 @@ class Verified:
     #: one: ratio = kept fit / its fit, in ``(0, 1]`` (up to ``1 / TIE_RATIO`` when point
     #: distances broke a tie); near 1 means another pose fits as well (a symmetric shape: the
     #: rotation is ambiguous). ``None`` when every pose agrees with the kept one. After ``verify``'s
-    #: ``refine``, among the refined poses only. Where ``rank``'s ``prefer`` chose: ``(fit ratio, angle,
-    #: margin)`` of the distinct pose it scores highest.
+    #: ``refine``, among the refined poses only. Where ``rank`` had ``prefer``: ``(fit ratio, angle,
+    #: margin)`` of the distinct pose ``prefer`` scores highest, margin = the kept pose's score minus its
+    #: (negative where the fit's pose was kept though ``prefer`` ranked this one higher, by less than
+    #: ``prefer_by``; the fit ratio exceeds 1 where ``prefer`` kept a pose that fits worse).
     runner_up: tuple[float, ...] | None
     #: whether ``verify``'s ``widen`` rotations (and ``propose`` poses) were polished and ranked too (a poor fit).
     widened: bool = False
@@ -131,13 +133,14 @@ class Verified:
     proposed: int = 0
     #: ``[4, 4]``: the kept hypothesis as it started, before any refinement (``None`` from :func:`rank`).
     start: np.ndarray | None = None
-    #: whether the kept pose is the one ``rank``'s ``prefer`` scored highest (``verify``'s judge), not the best fit.
+    #: whether ``rank``'s ``prefer`` replaced the best fit's pose by the one it scores highest (``verify``'s judge).
     judged: bool = False
 
 
 def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray, *,
          normals: tuple[np.ndarray, np.ndarray] | None = None, max_points: int = defaults.SCORE_POINTS,
-         support: np.ndarray | None = None, eligible: np.ndarray | None = None, prefer: np.ndarray | None = None) -> Verified:
+         support: np.ndarray | None = None, eligible: np.ndarray | None = None, prefer: np.ndarray | None = None,
+         prefer_by: float = 0.0) -> Verified:
     """Score the poses ``[K, 3, 3]``, ``[K, 3]`` (:func:`select`; point-to-plane with ``normals``,
     point distances breaking ties within ``TIE_RATIO``), keep the best, find its runner-up.
     ``support`` ``[K]``: how many descriptor matches each pose explains; then only the poses within
@@ -145,9 +148,10 @@ def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translat
     scans a pose that slides along a wall can fit the overlap better than the truth, which explains
     a third as many matches). ``eligible`` ``[K]`` (booleans, at least one true): only those poses are
     scored and compete (the others' scores are ``inf``; e.g. the ones the polish pruned). ``prefer``
-    ``[K]``: the kept pose is the competing one that scores highest by it instead (e.g. the learned
-    judge's scores, :mod:`~equivreg.registration.judge`), and so is its runner-up (its fit ratio, angle
-    and the margin by which ``prefer`` ranks it below the kept pose)."""
+    ``[K]`` (higher is better; NaN counts as ``-inf``): the competing pose it scores highest is kept
+    instead of the best fit's where it scores it more than ``prefer_by`` above that one (e.g. the learned
+    judge's scores, :mod:`~equivreg.registration.judge`), and the runner-up is the distinct pose it
+    scores highest (with the margin, :attr:`Verified.runner_up`)."""
     rotations, translations = np.asarray(rotations, dtype=np.float64), np.asarray(translations, dtype=np.float64)
     scored = np.arange(len(rotations)) if eligible is None else np.flatnonzero(eligible)
     _, some = select(source, target, list(rotations[scored]), list(translations[scored]), max_points=max_points, normals=normals)
@@ -161,9 +165,12 @@ def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translat
     if normals is not None and len(tied) > 1:  # surfaces cannot tell these apart; the samples may
         _, point_scores = select(source, target, list(rotations[tied]), list(translations[tied]), max_points=max_points)
         best = tied[int(np.argmin(point_scores))]
-    if prefer is not None:  # the judge's choice, where it prefers it to the fit's by more than JUDGE_OVERRIDE
-        judged = max(candidates, key=prefer.__getitem__)
-        best = judged if prefer[judged] - prefer[best] > defaults.JUDGE_OVERRIDE else best
+    replaced = False
+    if prefer is not None:  # its choice, where it prefers it to the fit's by more than prefer_by
+        prefer = np.where(np.isnan(prefer), -np.inf, prefer)
+        top = max(candidates, key=prefer.__getitem__)
+        replaced = bool(prefer[top] - prefer[best] > prefer_by)
+        best = top if replaced else best
     angles = rotation_error_deg(torch.from_numpy(rotations), torch.from_numpy(rotations[best]).expand(len(rotations), 3, 3)).tolist()
     distinct = [k for k in candidates if angles[k] >= defaults.DISTINCT_DEG]
     runner: tuple[float, ...] | None = None
@@ -172,4 +179,4 @@ def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translat
     elif distinct:  # the judge's runner-up, and how far it scored below the kept pose
         k = max(distinct, key=prefer.__getitem__)
         runner = ((scores[best] + floor) / (scores[k] + floor), angles[k], float(prefer[best] - prefer[k]))
-    return Verified(rotations, translations, scores, int(best), int(best), runner, judged=prefer is not None)
+    return Verified(rotations, translations, scores, int(best), int(best), runner, judged=replaced)

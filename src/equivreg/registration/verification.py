@@ -48,11 +48,11 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     the 1024 scored points better at 7.4° off than ICP's on all 19k at 1.5°). Clouds larger
     than ``max_points`` are used at every ``⌈N / max_points⌉``-th point. ``normals``: of each cloud,
     ``[N, 3]`` unit vectors where the input had them (``None``: estimated). ``judge``: once widened
-    by proposals without ``support`` (where they have it, the matches' support judges: dense scans),
-    every pose is polished to the end (none pruned) and the kept one is the one it scores highest
-    among those competing, where it scores it ``JUDGE_OVERRIDE`` above the best fit
+    (and unless the proposals have a ``support``, which then judges: dense scans), every pose is
+    polished to the end (none pruned), and the one it scores highest among those competing is kept
+    where it scores it more than ``JUDGE_OVERRIDE`` above the best fit's
     (:class:`~equivreg.registration.judge.Judge`: on partial pairs the best fit is often a wrong flip
-    that overlaps more).
+    that overlaps more); with ``refine`` it chooses again among the refined poses.
 
     >>> rng = np.random.default_rng(0); src = rng.normal(size=(300, 3)) * [3, 2, 1]
     >>> R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
@@ -87,12 +87,17 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         """Once widened, with the proposal's support (among every pose: the best supported may have
         been pruned). Else, without ``refine``, among the poses polished to the end (``refined``; the
         pruned ones cannot win: 4 of 15 poses are left on noisy ModelNet40 pairs); with it, every
-        pose is scored, as ``refine`` takes the best distinct ones in the order of their scores."""
+        pose is scored, as ``refine`` takes the best distinct ones in the order of their scores. The
+        judge weighs in where :func:`judging`."""
         eligible = refined if refine is None and support is None else None
-        prefer = _judged(judge, geometry(), R, t, eligible) if judge is not None and widened and support is None else None
+        prefer = _judge_scores(judge, geometry(), R, t, eligible) if judging() else None
         if support is not None:
             return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, support=support(poses(R, t)))
-        return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, eligible=eligible, prefer=prefer)
+        return rank(src, tgt, R, t, normals=scored_normals, max_points=max_points, eligible=eligible, prefer=prefer,
+                    prefer_by=defaults.JUDGE_OVERRIDE)
+
+    def judging() -> bool:  # a poor fit, and no proposals' support to judge by (dense scans)
+        return judge is not None and widened and support is None
 
     @functools.cache
     def geometry() -> PairGeometry:
@@ -110,16 +115,16 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
         proposed, support = len(found.poses), found.support
         extra = np.concatenate([aligned(turns), np.asarray(found.poses, dtype=np.float64).reshape(-1, 4, 4)])
         capped = np.r_[np.zeros(len(turns), dtype=bool), np.full(proposed, found.capped)]
-        judging = judge is not None and support is None
-        if judging and not refined.all():  # the judge compares every pose polished to the end
+        if judging() and not refined.all():  # the judge compares every pose polished to the end
             R[~refined], t[~refined], _ = _polish(src, tgt, starts[~refined, :3, :3], translations=starts[~refined, :3, 3],
                                                   target_normals=scored_normals[1], steps=steps, spacing=spacing, prune=False)
             refined[:] = True
         if len(extra):
             R2, t2, refined2 = _polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1],
-                                       steps=steps, spacing=spacing, capped=capped, prune=not judging)
+                                       steps=steps, spacing=spacing, capped=capped, prune=not judging())
             starts, R, t, refined = np.r_[starts, extra], np.r_[R, R2], np.r_[t, t2], np.r_[refined, refined2]
-        ranked = ranking(R, t, refined)
+        if len(extra) or judging():
+            ranked = ranking(R, t, refined)
     origin = np.arange(len(R))
     if refine is not None:
         top = _best_distinct(ranked, src.mean(axis=0), refined_poses, defaults.ICP_THRESHOLD * spacing)
@@ -130,7 +135,7 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     return dataclasses.replace(ranked, hypothesis=kept, widened=widened, proposed=proposed, start=starts[kept])
 
 
-def _judged(judge: Judge, pair: PairGeometry, R: np.ndarray, t: np.ndarray, eligible: np.ndarray | None) -> np.ndarray:
+def _judge_scores(judge: Judge, pair: PairGeometry, R: np.ndarray, t: np.ndarray, eligible: np.ndarray | None) -> np.ndarray:
     """``[K]``: the judge's score of each pose ``R``, ``t`` that competes (``eligible``; all where ``None``), ``-inf`` elsewhere."""
     scored = np.ones(len(R), dtype=bool) if eligible is None else eligible
     scores = np.full(len(R), -np.inf)
