@@ -27,28 +27,28 @@ RIGHT_DEG = 5.0
 
 def load_split(folder: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Judge inputs ``[P, K, 2F]``, errors ``[P, K]``, verify's fit ``[P, K]`` and which poses exist
-    ``[P, K]`` (pairs with fewer poses are padded) of a split (cached)."""
+    ``[P, K]`` (pairs with fewer poses are padded) of a split (cached beside it, for today's ``FEATURES``)."""
     cache = folder.parent / f"features-{folder.name}.npz"
     if cache.exists():
         with np.load(cache) as z:
-            return z["inputs"], z["errors"], z["fits"], z["valid"]
+            if "names" in z.files and tuple(z["names"]) == FEATURES:
+                return z["inputs"], z["errors"], z["fits"], z["valid"]
     rows = []
     for path in sorted(folder.glob("*.npz")):
         with np.load(path) as z:
             g = PairGeometry.of(z["source"], z["target"], z["source_normals"], z["target_normals"], point_spacing(z["target"]))
             fits = [alignment_score(g.source, g.target, R, t, trees=g.trees, normals=(g.source_normals, g.target_normals))
                     for R, t in zip(z["rotations"], z["translations"])]
-            rows.append((judge_inputs(pose_features(g, z["rotations"], z["translations"])), z["errors"], np.asarray(fits)))
-    k = max(len(e) for _, e, _ in rows)
-    pad = lambda a, v: np.concatenate([a, np.full((k - len(a),) + a.shape[1:], v)])  # noqa: E731
-    out = (np.stack([pad(x, 0.0) for x, _, _ in rows]), np.stack([pad(e, np.inf) for _, e, _ in rows]),
-           np.stack([pad(f, np.inf) for _, _, f in rows]), np.stack([pad(np.ones(len(e), bool), False) for _, e, _ in rows]))
-    np.savez(cache, inputs=out[0], errors=out[1], fits=out[2], valid=out[3])
+            x = judge_inputs(pose_features(g, z["rotations"], z["translations"]))
+            rows.append((x[None], z["errors"][None], np.asarray(fits)[None], np.ones((1, len(x)), dtype=bool)))
+    out = _joined(rows)
+    np.savez(cache, inputs=out[0], errors=out[1], fits=out[2], valid=out[3], names=np.array(FEATURES))
     return out
 
 
 def _joined(parts: list[tuple[np.ndarray, ...]]) -> tuple[np.ndarray, ...]:
-    """Splits' arrays joined along pairs, padded to the most poses (as :func:`load_split` pads)."""
+    """Inputs, errors, fits and validity of several pairs or splits joined along pairs, padded to the
+    most poses (padded poses: inputs 0, errors and fits inf, not valid)."""
     k = max(p[0].shape[1] for p in parts)
     fill = (0.0, np.inf, np.inf, False)
     return tuple(np.concatenate([np.pad(p[i], [(0, 0), (0, k - p[i].shape[1])] + [(0, 0)] * (p[i].ndim - 2), constant_values=fill[i])
