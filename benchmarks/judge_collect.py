@@ -15,9 +15,6 @@ error. An existing file is kept (the collection resumes).
 from __future__ import annotations
 
 import argparse
-import glob
-import os
-import types
 import warnings
 from multiprocessing import Pool
 from pathlib import Path
@@ -26,19 +23,10 @@ import numpy as np
 import torch
 
 from equivreg.cloud import estimate_normals
-from equivreg.data.perturb import partial_pair
 from equivreg.data.sources import discover
-from equivreg.evaluate.benchmark import MODELNET10_VOXELS, _mesh_cases, _shift, _unit_mesh, data_root, make_cases
+from equivreg.evaluate.benchmark import MODELNET10_VOXELS, _mesh_cases, _unit_mesh, data_root, make_cases
+from ranker_partial import training_cases
 from replay_partial import pair_poses
-
-
-def crop_cases(count: int, root: str, rng: np.random.Generator) -> list:
-    dirs = sorted(glob.glob(os.path.join(root, "*_train_*")))
-    cases = []
-    for k in rng.choice(len(dirs), count, replace=False):
-        surface = np.load(os.path.join(dirs[k], "pointcloud.npz"))["points"].astype(np.float64)
-        cases.append(types.SimpleNamespace(pair=_shift(partial_pair(surface, rng, 180.0), rng), category=Path(dirs[k]).name))
-    return cases
 
 
 def view_cases(count: int, rng: np.random.Generator) -> list:
@@ -82,7 +70,7 @@ def main() -> None:
     for split, cases in (("test-partial", make_cases("modelnet-partial", (180.0,), limit=a.limit, seed=0, asymmetric=True)[0]),
                          ("test-views", make_cases("virtual-views", (180.0,), limit=a.limit, seed=0)[0]),
                          ("test-model", make_cases("scan-to-model", (180.0,), limit=a.limit, seed=0)[0]),
-                         ("train", crop_cases(a.crops, a.data, rng) + view_cases(a.views, rng))):
+                         ("train", training_cases(a.crops, a.data, rng) + view_cases(a.views, rng))):
         (Path(a.out) / split).mkdir(parents=True, exist_ok=True)
         jobs += [(Path(a.out) / split / f"{i:04d}.npz", c) for i, c in enumerate(cases)]
     with Pool(a.workers) as pool:

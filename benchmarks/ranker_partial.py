@@ -45,8 +45,8 @@ def criteria(case, describe) -> tuple[np.ndarray, np.ndarray]:
     return np.c_[logs - logs.min(0), x[:, DISTANCES:] - x[:, DISTANCES:].min(0)], err
 
 
-def training_cases(count: int, root: str, seed: int) -> list:
-    rng = np.random.default_rng(seed)
+def training_cases(count: int, root: str, rng: np.random.Generator) -> list:
+    """``count`` RPM-Net partial pairs at 180° of distinct ModelNet10 training surfaces under ``root``."""
     dirs = sorted(glob.glob(os.path.join(root, "*_train_*")))
     cases = []
     for k in rng.choice(len(dirs), count, replace=False):
@@ -88,7 +88,7 @@ def main() -> None:
     a = ap.parse_args()
     warnings.simplefilter("ignore")
     describe = prepared_model(a.descriptors, RegistrationOptions(descriptors="learned"))[2]
-    train = [criteria(c, describe) for c in training_cases(a.train, a.data, a.seed)]
+    train = [criteria(c, describe) for c in training_cases(a.train, a.data, np.random.default_rng(a.seed))]
     test = [criteria(c, describe) for c in make_cases("modelnet-partial", (180.0,), limit=a.limit, seed=0, asymmetric=True)[0]]
     ceiling = [np.mean([(err < RIGHT_DEG).any() for _, err in p]) for p in (train, test)]
     print(f"{len(train)} training pairs, {len(test)} held out; any pose within {RIGHT_DEG:g}°: {ceiling[0]:.3f} / {ceiling[1]:.3f}")

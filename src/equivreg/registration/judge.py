@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..cloud import NearestNeighbours
+from ..models.model import WEIGHTS_DIR
 
 __all__ = ["pose_features", "FEATURES", "Judge", "PairGeometry", "shipped_judge"]
 
@@ -139,7 +140,7 @@ class Judge:
 @functools.cache
 def shipped_judge() -> Judge:
     """The judge shipped in ``equivreg/weights/judge.npz`` (its card: ``judge.md`` beside it)."""
-    return Judge.load(Path(__file__).resolve().parent.parent / "weights" / "judge.npz")
+    return Judge.load(WEIGHTS_DIR / "judge.npz")
 
 
 def judge_inputs(features: np.ndarray) -> np.ndarray:
