@@ -5,8 +5,11 @@
 Training pairs (seeded, from ModelNet10's *training* split only): ``--crops`` RPM-Net partial pairs of
 ``data/mn10vox`` surfaces (``equivreg prepare``; :func:`~equivreg.data.perturb.partial_pair`), and
 ``--views`` meshes of the voxel grids' training split, each giving one ``virtual-views`` and one
-``scan-to-model`` pair (the suites' generators). Held out: the page's pairs at 180° (seed 0) of
-modelnet-partial ``--asymmetric``, virtual-views and scan-to-model (``--limit`` each).
+``scan-to-model`` pair (the suites' generators), and ``--scenes`` pairs of 7-Scenes frames ``SCENE_GAPS``
+apart, both among the frames before the test frames (``SEVEN_SCENES_TEST_FROM``), 1024 points each.
+Held out: the page's pairs at 180° (seed 0) of modelnet-partial ``--asymmetric``, virtual-views,
+scan-to-model and 3dmatch (``--limit`` each), and ``tune-3dmatch``: 3DMatch pairs *off* the page (of
+``OFF_PAGE`` seed 5's, those whose fragments the page's do not pair), for choosing ``JUDGE_OVERRIDE``.
 Per pair one ``.npz`` under ``--out/<split>/``: both clouds, their normals, every polished pose of
 ``replay_partial.pair_poses`` (frame, search and FPFH-RANSAC starts, none pruned) and its rotation
 error. An existing file is kept (the collection resumes).
@@ -24,7 +27,9 @@ import torch
 
 from equivreg.cloud import estimate_normals
 from equivreg.data.sources import discover
-from equivreg.evaluate.benchmark import MODELNET10_VOXELS, _mesh_cases, _unit_mesh, data_root, make_cases
+from equivreg.data.perturb import adjacent_frames_pair
+from equivreg.data.scans import SEVEN_SCENES_TEST_FROM, SevenScenesSequence
+from equivreg.evaluate.benchmark import MODELNET10_VOXELS, Case, _mesh_cases, _shift, _unit_mesh, data_root, make_cases
 from ranker_partial import training_cases
 from replay_partial import pair_poses
 
@@ -39,6 +44,32 @@ def view_cases(count: int, rng: np.random.Generator) -> list:
             except Exception as exc:  # an empty grid, or a view that missed the mesh
                 print(f"skipped {raws[k].name}: {exc}")
     return cases
+
+
+#: Frame gaps of the training scene pairs: from near-full overlap to about a third (the test gaps are 1–45).
+SCENE_GAPS = (5, 29)
+
+
+def scene_cases(count: int, rng: np.random.Generator) -> list:
+    """``count`` pairs of 7-Scenes redkitchen frames before the test frames, ``SCENE_GAPS`` apart, at 180°."""
+    seq = SevenScenesSequence(data_root() / "7scenes_redkitchen_seq01")
+    frames = [f for f in seq.frames if f < SEVEN_SCENES_TEST_FROM]
+    pairs = [(i, j) for i in frames for j in frames if SCENE_GAPS[0] <= j - i <= SCENE_GAPS[1]]
+    cases = []
+    for k in rng.choice(len(pairs), min(count, len(pairs)), replace=False):
+        pair = adjacent_frames_pair(seq, *pairs[k], rng, max_angle_deg=180.0, stride=2)
+        cases.append(Case(_shift(pair, rng), 180.0, None, pair.source, f"frames-{pairs[k][0]}-{pairs[k][1]}", scan=True))
+    return cases
+
+
+#: ``tune-3dmatch``: the 3DMatch pairs of ``make_cases("3dmatch", (180,), limit=90, seed=5)`` less the page's.
+OFF_PAGE = dict(limit=90, seed=5)
+
+
+def off_page(limit: int) -> list:
+    """3DMatch cases at 180° whose fragment pairs are not among the page's ``limit``."""
+    page = {(c.category, c.pair.meta["fragments"]) for c in make_cases("3dmatch", (180.0,), limit=limit, seed=0)[0]}
+    return [c for c in make_cases("3dmatch", (180.0,), **OFF_PAGE)[0] if (c.category, c.pair.meta["fragments"]) not in page]
 
 
 def save(job: tuple[Path, object]) -> None:
@@ -59,6 +90,7 @@ def main() -> None:
     ap.add_argument("--out", default="runs/judge")
     ap.add_argument("--crops", type=int, default=400)
     ap.add_argument("--views", type=int, default=150)
+    ap.add_argument("--scenes", type=int, default=0)
     ap.add_argument("--limit", type=int, default=40)
     ap.add_argument("--data", default="data/mn10vox")
     ap.add_argument("--seed", type=int, default=321)
@@ -70,7 +102,9 @@ def main() -> None:
     for split, cases in (("test-partial", make_cases("modelnet-partial", (180.0,), limit=a.limit, seed=0, asymmetric=True)[0]),
                          ("test-views", make_cases("virtual-views", (180.0,), limit=a.limit, seed=0)[0]),
                          ("test-model", make_cases("scan-to-model", (180.0,), limit=a.limit, seed=0)[0]),
-                         ("train", training_cases(a.crops, a.data, rng) + view_cases(a.views, rng))):
+                         ("test-3dmatch", make_cases("3dmatch", (180.0,), limit=a.limit, seed=0)[0]),
+                         ("tune-3dmatch", off_page(a.limit)),
+                         ("train", training_cases(a.crops, a.data, rng) + view_cases(a.views, rng) + scene_cases(a.scenes, rng))):
         (Path(a.out) / split).mkdir(parents=True, exist_ok=True)
         jobs += [(Path(a.out) / split / f"{i:04d}.npz", c) for i, c in enumerate(cases)]
     with Pool(a.workers) as pool:

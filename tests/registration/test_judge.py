@@ -57,10 +57,10 @@ def test_judge_round_trips_and_rank_keeps_its_choice(tmp_path):
     assert np.allclose(judge.scores(x), again.scores(x)) and again.scores(x).shape == (5,)
     src = asymmetric_cloud(300, seed=7)
     rots = np.stack([np.eye(3)] * 3)
-    over = defaults.JUDGE_OVERRIDE
+    over = 2.0
     prefer = np.array([0.0, over + 1.0, 1.0])
     assert rank(src, src, rots, np.zeros((3, 3)), prefer=prefer, prefer_by=over).best == 1  # not the first of three equal fits
-    within = np.array([0.0, over, 0.5])  # preferred, but not by more than JUDGE_OVERRIDE: the fit's choice stays
+    within = np.array([0.0, over, 0.5])  # preferred, but not by more than prefer_by: the fit's choice stays
     kept = rank(src, src, rots, np.zeros((3, 3)), prefer=within, prefer_by=over)
     assert kept.best == 0 and not kept.judged and kept.runner_up is None  # the three poses are one
     nan = rank(src, src, rots, np.zeros((3, 3)), prefer=np.array([0.0, np.nan, 1.0]))

@@ -95,13 +95,13 @@ TIE_RATIO = 0.97
 #: A runner-up fit ratio from which the kept pose is flagged ``ambiguous``.
 AMBIGUOUS_RATIO = 0.9
 #: Where the learned judge chose: a runner-up it scores within this of the kept pose flags it ``ambiguous``
-#: (on 1,098 of its training pairs 82 % of its wrong picks flagged and 25 % of its right ones, where the fit
-#: ratio's AMBIGUOUS_RATIO flagged 74 % and 32 %; docs/tuning.md).
-JUDGE_MARGIN = 1.5
+#: (on its 2,323 training pairs 84 % of its wrong picks flagged and 23 % of its right ones, the margin of the
+#: largest difference; the fit ratio's AMBIGUOUS_RATIO flagged 74 % and 32 % there; docs/tuning.md).
+JUDGE_MARGIN = 2.5
 #: The judge's choice replaces the best fit only where it scores it more than this above the best fit
-#: (the judge never saw a scene: on 82 3DMatch pairs off the results page it lost 3 of them below 2;
-#: docs/tuning.md, JUDGE_OVERRIDE).
-JUDGE_OVERRIDE = 2.0
+#: (0: wherever it prefers another; on 82 3DMatch pairs off the results page and on its training pairs
+#: any larger override chose right less often; docs/tuning.md, JUDGE_OVERRIDE).
+JUDGE_OVERRIDE = 0.0
 #: Fits below this fraction of the target's RMS radius are equal (exact copies fit to ~1e-16 of it):
 #: they are tied, not ranked by rounding.
 FIT_FLOOR = 1e-9
