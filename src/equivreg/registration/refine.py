@@ -78,7 +78,7 @@ def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ta
     capped = np.zeros(len(rotations), dtype=bool) if capped is None else np.asarray(capped, dtype=bool)
     for i in range(steps):
         rot, k = rotations[active], len(active)
-        moved = np.einsum("kij,nj->kni", rot, source) + shift[active, None]  # [k, N, 3]
+        moved = source @ rot.transpose(0, 2, 1) + shift[active, None]  # [k, N, 3] (matmul: BLAS, ~10x einsum's speed)
         dist, idx = tree.query(moved.reshape(-1, 3))
         dist, idx = dist.reshape(k, n), idx.reshape(k, n)
         near = dist <= np.partition(dist, keep - 1, axis=1)[:, keep - 1 : keep]  # [k, N] the trimmed matches
@@ -93,9 +93,9 @@ def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ta
         normal = target_normals[idx]  # [k, N, 3]
         residual = ((tgt[idx] - moved) * normal).sum(axis=2) * near  # [k, N]
         jac = np.concatenate([np.cross(moved, normal), normal], axis=2) * near[..., None]  # [k, N, 6]: (ω, δ)
-        hess = np.einsum("kni,knj->kij", jac, jac)  # [k, 6, 6]
+        hess = jac.transpose(0, 2, 1) @ jac  # [k, 6, 6]
         damp = 1e-9 * np.trace(hess, axis1=1, axis2=2)[:, None, None] * np.eye(6) + 1e-300 * np.eye(6)
-        step = np.linalg.solve(hess + damp, np.einsum("kni,kn->ki", jac, residual)[..., None])[..., 0]  # [k, 6]
+        step = np.linalg.solve(hess + damp, jac.transpose(0, 2, 1) @ residual[..., None])[..., 0]  # [k, 6]
         turn = Rotation.from_rotvec(step[:, :3]).as_matrix()  # [k, 3, 3]
         rotations[active] = turn @ rot
         shift[active] = np.einsum("kij,kj->ki", turn, shift[active]) + step[:, 3:]
