@@ -54,7 +54,9 @@ def register_many(pairs: Sequence[tuple[CloudLike, CloudLike]], *, model: EquivR
     frames = {} if options.align is Align.FEATURES else {i: principal_frames(c.points) for i, c in enumerate(inputs)}
     wanted = [i for i, (a, b) in enumerate(pair_inputs) if _needs_features(options, frames.get(a), frames.get(b))]
     batch = _Batch(options, inputs, sampled, frames, encode_pairs(model, sampled, wanted, options, dtype, progress=progress), describe)
-    # The k-d tree queries release the GIL: pairs are verified on every core at once.
+    # Pairs are verified in threads: numpy's matmuls and loops release the GIL (small_gicp's queries hold it
+    # but run on every core themselves). Verifying the pairs that need no features while the encoder runs
+    # for the others was slower (1.2-1.4x the time on 2 cores: they contend for the GIL and the cores).
     bar = tqdm(total=len(pair_inputs), desc="verifying", unit="pair", disable=None if progress else True)
     with ThreadPoolExecutor(max_workers=max(1, min(torch.get_num_threads(), len(pair_inputs)))) as pool, bar:
         batch.fits[:] = pool.map(batch.fit_on, range(len(inputs)))  # once per input, before the pairs that share it
