@@ -11,8 +11,8 @@ Held out: the page's pairs at 180° (seed 0) of modelnet-partial ``--asymmetric`
 scan-to-model and 3dmatch (``--limit`` each), and ``tune-3dmatch``: 3DMatch pairs *off* the page (of
 ``OFF_PAGE`` seed 5's, those whose fragments the page's do not pair), for choosing ``JUDGE_OVERRIDE``.
 Per pair one ``.npz`` under ``--out/<split>/``: both clouds, their normals, every polished pose of
-``replay_partial.pair_poses`` (frame, search and FPFH-RANSAC starts, none pruned) and its rotation
-error. An existing file is kept (the collection resumes).
+``replay_partial.pair_poses`` (frame, search and FPFH-RANSAC starts, none pruned) with its rotation
+error, and the true pose. An existing file is kept (the collection resumes).
 """
 
 from __future__ import annotations
