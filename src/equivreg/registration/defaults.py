@@ -96,7 +96,7 @@ TIE_RATIO = 0.97
 AMBIGUOUS_RATIO = 0.9
 #: Where the learned judge chose: a runner-up it scores within this of the kept pose flags it ``ambiguous``
 #: (on its 2,323 training pairs 84 % of its wrong picks flagged and 23 % of its right ones, the margin of the
-#: largest difference; the fit ratio's AMBIGUOUS_RATIO flagged 74 % and 32 % there; docs/tuning.md).
+#: largest difference; the fit ratio's AMBIGUOUS_RATIO flagged 74 % and 32 % of the first judge's; docs/tuning.md).
 JUDGE_MARGIN = 2.5
 #: The judge's choice replaces the best fit only where it scores it more than this above the best fit
 #: (0: wherever it prefers another; on 82 3DMatch pairs off the results page and on its training pairs
