@@ -89,9 +89,14 @@ def _joined(parts: list[Split]) -> Split:
                    else np.concatenate([p.spacing for p in parts]) for f in Split._fields))
 
 
-def recall(scores: np.ndarray, right: np.ndarray, valid: np.ndarray) -> float:
-    """Share of pairs whose highest-scored pose (among the ``valid``) is ``right`` (both ``[P, K]``)."""
-    return float(np.mean(right[np.arange(len(right)), np.where(valid, scores, -np.inf).argmax(1)]))
+def first(scores: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``[P]``: each pair's highest-scored pose among the ``valid`` (both ``[P, K]``)."""
+    return np.where(valid, scores, -np.inf).argmax(1)
+
+
+def share(picks: np.ndarray, right: np.ndarray) -> float:
+    """The share of pairs whose picked pose ``[P]`` is ``right`` ``[P, K]``."""
+    return float(np.mean(right[np.arange(len(right)), picks]))
 
 
 #: The overrides of the judge over the fit that the table compares (``JUDGE_OVERRIDE``).
@@ -99,21 +104,19 @@ OVERRIDES = (0.0, 1.0, 2.0, 3.0)
 
 
 def overridden(judged: np.ndarray, s: Split, override: float) -> np.ndarray:
-    """``[P, K]`` scores whose top pose is the judge's where it scores it more than ``override`` above the
-    fit's pick, else the fit's (as verify's ``rank(prefer=, prefer_by=)``)."""
-    rows = np.arange(len(judged))
-    js = np.where(s.valid, judged, -np.inf)
-    fit_pick, judge_pick = np.where(s.valid, -s.fits, -np.inf).argmax(1), js.argmax(1)
-    pick = np.where(js[rows, judge_pick] > js[rows, fit_pick] + override, judge_pick, fit_pick)
-    return np.where(np.arange(judged.shape[1]) == pick[:, None], 1.0, 0.0)
+    """``[P]``: the judge's pick where it scores it more than ``override`` above the fit's pick, else the
+    fit's (as verify's ``rank(prefer=, prefer_by=)``)."""
+    rows, js = np.arange(len(judged)), np.where(s.valid, judged, -np.inf)
+    fit_pick, judge_pick = first(-s.fits, s.valid), js.argmax(1)
+    return np.where(js[rows, judge_pick] > js[rows, fit_pick] + override, judge_pick, fit_pick)
 
 
-def rates(s: Split, scores: np.ndarray, scene: bool) -> str:
-    """A cell: the share of pairs whose top-scored pose is right, within 5°, and on ``scene`` pairs
-    (metres) within ``SCENE_RMSE`` RMS."""
-    out = [recall(scores, s.right, s.valid), recall(scores, s.errors < RIGHT_DEG, s.valid)]
+def rates(s: Split, picks: np.ndarray, scene: bool) -> str:
+    """A cell: the share of pairs whose picked pose is right, within 5°, and on ``scene`` pairs (metres)
+    within ``SCENE_RMSE`` RMS."""
+    out = [share(picks, s.right), share(picks, s.errors < RIGHT_DEG)]
     if scene:
-        out.append(recall(scores, s.slides * s.spacing[:, None] < SCENE_RMSE, s.valid))
+        out.append(share(picks, s.slides * s.spacing[:, None] < SCENE_RMSE))
     return " / ".join(f"{r:.3f}" for r in out)
 
 
@@ -126,7 +129,7 @@ def flag_table(files: list[Path], s: Split, judged: np.ndarray, scene: bool) -> 
     > ``WRONG_SCAN_M`` RMS) and of right ones flagged by the judge's margin below each of ``MARGINS``
     (kept pose as verify's at ``JUDGE_OVERRIDE``; runner-up: the pose the judge scores highest among
     those ``DISTINCT_DEG`` or more from it, as :func:`~equivreg.registration.rank`'s)."""
-    kept = overridden(judged, s, defaults.JUDGE_OVERRIDE).argmax(1)
+    kept = overridden(judged, s, defaults.JUDGE_OVERRIDE)
     margins, wrong = [], []
     for k, path in enumerate(files):
         with np.load(path) as z:
@@ -162,7 +165,7 @@ def fit(x: np.ndarray, right: np.ndarray, valid: np.ndarray, val: Split, hidden:
         opt.step()
         if epoch % 10 == 9:
             with torch.no_grad():
-                r = recall(net(xv)[..., 0].numpy(), val.right, val.valid)
+                r = share(first(net(xv)[..., 0].numpy(), val.valid), val.right)
             if r > best:
                 best, state = r, [p.detach().clone() for p in net.parameters()]
     ws = [p.detach().numpy().astype(np.float64) for p in (state or list(net.parameters()))]
@@ -178,19 +181,18 @@ def report(judge: Judge, splits: dict[str, Split], roots: list[Path], fitted: np
     print(f"override o: the judge's pick replaces the fit's where it scores it more than o above (JUDGE_OVERRIDE)\n")
     print("| split | pairs | any right pose | verify's fit | judge | " + " | ".join(f"override {o:g}" for o in OVERRIDES)
           + " |\n" + "|---" * (5 + len(OVERRIDES)) + "|")
+    judged = {name: np.stack([judge.network(p) for p in split.inputs]) for name, split in splits.items()}
     for name, split in splits.items():
-        s = Split(*(f[fitted] for f in split)) if name == "train" else split
-        judged = np.stack([judge.network(p) for p in s.inputs])
-        scene = "3dmatch" in name
-        cells = [rates(s, -s.fits, scene), rates(s, judged, scene)] + [rates(s, overridden(judged, s, o), scene) for o in OVERRIDES]
+        rows = fitted if name == "train" else slice(None)
+        s, js, scene = Split(*(f[rows] for f in split)), judged[name][rows], "3dmatch" in name
+        cells = [rates(s, first(p, s.valid), scene) for p in (-s.fits, js)] + [rates(s, overridden(js, s, o), scene) for o in OVERRIDES]
         print(f"| {name} | {len(s.inputs)} | {np.mean(s.right.any(1)):.3f} | " + " | ".join(cells) + " |")
     print("\n(each cell: right first / within 5° / on 3DMatch also within 0.2 m)\n")
     print(f"The judge's margin as a flag (JUDGE_MARGIN; override {defaults.JUDGE_OVERRIDE:g}): wrong results flagged / right ones flagged\n")
     print("| split | wrong | " + " | ".join(f"margin < {g:g}" for g in MARGINS) + " |\n" + "|---" * (2 + len(MARGINS)) + "|")
     for name, split in splits.items():
         files = [f for r in (roots if name == "train" else roots[:1]) for f in sorted((r / name).glob("*.npz"))]
-        judged = np.stack([judge.network(p) for p in split.inputs])
-        print(f"| {name} | {flag_table(files, split, judged, '3dmatch' in name)} |")
+        print(f"| {name} | {flag_table(files, split, judged[name], '3dmatch' in name)} |")
 
 
 def main() -> None:
