@@ -58,7 +58,7 @@ def test_subsampling_keeps_rotated_copies_exact():
     assert err_deg(res.rotation, R) < 1e-6
     assert np.abs(res.translation - t).max() < 1e-9  # centroids of every point, not of the subsample
     # random subsets differ, so do their features (the principal axes, of every point, would not)
-    rand = register(P, Q, model=TINY, points=512, sampling="random", align="features")
+    rand = register(P, Q, model=TINY, points=512, sampling="random", align="features", refine="none")
     assert err_deg(rand.rotation, R) > 1e-3
 
 

@@ -36,7 +36,8 @@ def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, tar
 
     ``rotations`` ``[K, 3, 3]``, each started with ``translations`` ``[K, 3]`` (default: the
     centroids aligned; ``spacing``: the target's :func:`~equivreg.cloud.point_spacing`, when known); each step
-    matches every moved source point to its nearest target point, keeps the closest ``trim``
+    matches the moved source points (up to the prune's step ``PRUNE_AFTER``, every ⌈N / ``PRUNE_POINTS``⌉-th
+    of them; then all) to their nearest target points, keeps the closest ``trim``
     fraction — from step ``CAP_AFTER`` on only those within ``MATCH_CAP`` target point spacings
     (partial overlap) — and solves the linearised point-to-plane least squares (about the target's centroid,
     so the result is equivariant to rotating and shifting either cloud). Returns the refined
@@ -72,13 +73,15 @@ def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ta
         shift = np.array(translations, dtype=np.float64).reshape(-1, 3) - centre
     tree = NearestNeighbours(tgt)
     cap = defaults.MATCH_CAP * (point_spacing(tgt) if spacing is None else spacing)
-    n = len(source)
-    keep = max(1, int(trim * n))
+    coarse = strided(source, len(source), defaults.PRUNE_POINTS)  # the points matched up to the prune
     active = np.arange(len(rotations))  # the poses still refined
     capped = np.zeros(len(rotations), dtype=bool) if capped is None else np.asarray(capped, dtype=bool)
     for i in range(steps):
         rot, k = rotations[active], len(active)
-        moved = source @ rot.transpose(0, 2, 1) + shift[active, None]  # [k, N, 3] (matmul: BLAS, ~10x einsum's speed)
+        points = coarse if i <= defaults.PRUNE_AFTER else source
+        n = len(points)
+        keep = max(1, int(trim * n))
+        moved = points @ rot.transpose(0, 2, 1) + shift[active, None]  # [k, N, 3] (matmul: BLAS, ~10x einsum's speed)
         dist, idx = tree.query(moved.reshape(-1, 3))
         dist, idx = dist.reshape(k, n), idx.reshape(k, n)
         near = dist <= np.partition(dist, keep - 1, axis=1)[:, keep - 1 : keep]  # [k, N] the trimmed matches
