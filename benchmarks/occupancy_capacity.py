@@ -3,7 +3,7 @@ a fixed learning rate: IoU (logits > 0, uniform queries) on those shapes and on 
 conditioning of ``Q`` (s3/s1), every ``--every`` steps.
 
     .venv/bin/python benchmarks/occupancy_capacity.py [--data data/mn10vox] [--preset tiny] [--shapes 8]
-                                                     [--steps 300] [--lr 1e-3] [--balanced] [--smoke]
+                                                     [--steps 300] [--lr 1e-3] [--balanced] [--conditioning W] [--smoke]
 
 Data: ``equivreg prepare ../shared/data/modelnet10_voxels/modelnet10_vox32.npz --split train --out data/mn10vox``.
 Held-out shapes are the last 16 of the split (never trained on here). One thread, seeded.
@@ -20,7 +20,7 @@ import torch
 from equivreg.data.datasets import ShapeSubset, open_dataset
 from equivreg.data.loaders import OccupancySamples
 from equivreg.models import DECODER_PRESETS, ENCODER_PRESETS, EquivRegModel
-from equivreg.train.losses import occupancy_iou, occupancy_loss
+from equivreg.train.losses import conditioning_loss, occupancy_iou, occupancy_loss
 
 POINTS, QUERIES, EVAL_QUERIES, HELD_OUT = 512, 1024, 2048, 16
 
@@ -50,6 +50,8 @@ def main() -> None:
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--balanced", action="store_true", help="the balanced BCE (occupancy_balanced)")
+    ap.add_argument("--conditioning", type=float, default=0.0, metavar="W",
+                    help="add W x the conditioning hinge on Q (train.conditioning_loss; s3/s1 kept >= 0.25)")
     ap.add_argument("--smoke", action="store_true", help="2 shapes, 2 steps (checks that the script runs)")
     a = ap.parse_args()
     if a.smoke:
@@ -74,7 +76,10 @@ def main() -> None:
         idx = np.random.default_rng(step).choice(a.shapes, size=min(a.batch, a.shapes), replace=False)
         items = [samples[int(i)] for i in idx]
         b = {k: torch.stack([x[k] for x in items]) for k in ("points", "queries", "occupancy")}
-        loss = occupancy_loss(model.occupancy_logits(b["queries"], model.encode(b["points"])), b["occupancy"], a.balanced)
+        q = model.encode(b["points"])
+        loss = occupancy_loss(model.occupancy_logits(b["queries"], q), b["occupancy"], a.balanced)
+        if a.conditioning:
+            loss = loss + a.conditioning * conditioning_loss(q)
         opt.zero_grad()
         loss.backward()
         opt.step()
