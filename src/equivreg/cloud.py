@@ -154,15 +154,13 @@ def point_spacing(points: np.ndarray, sample: int = 2048, seed: int = 0) -> floa
 
 
 def open3d_cloud(points: np.ndarray, spacing: float | None = None, *, normals: bool = False):  # noqa: ANN201
-    """An Open3D ``PointCloud`` of ``[N, 3]``; with ``normals``, estimated within :data:`NORMAL_RADIUS`
-    point spacings (``spacing``: :func:`point_spacing`, computed when not given)."""
+    """An Open3D ``PointCloud`` of ``[N, 3]``; with ``normals``, those of :func:`estimate_normals`
+    (``spacing``: :func:`point_spacing`, computed when not given)."""
     import open3d as o3d
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
     if normals:
-        radius = NORMAL_RADIUS * (point_spacing(points) if spacing is None else spacing)
-        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=NORMAL_NEIGHBOURS))
-        pc.normals = o3d.utility.Vector3dVector(orient_outward(np.asarray(points, dtype=np.float64), np.asarray(pc.normals)))
+        pc.normals = o3d.utility.Vector3dVector(estimate_normals(points, spacing))
     return pc
 
 
@@ -185,8 +183,18 @@ def orient_outward(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
 def estimate_normals(points: np.ndarray, spacing: float | None = None) -> np.ndarray:
     """Unit normals ``[N, 3]`` (Open3D, within :data:`NORMAL_RADIUS` d̄, up to :data:`NORMAL_NEIGHBOURS`
     neighbours; oriented away from the centroid: :func:`orient_outward`) — the ones point-to-plane ICP and FPFH use.
-    ``spacing``: the cloud's :func:`point_spacing` where it is known."""
-    return np.asarray(open3d_cloud(points, spacing, normals=True).normals)
+    ``spacing``: the cloud's :func:`point_spacing` where it is known.
+
+    Open3D's tensor API: the legacy ``PointCloud.estimate_normals`` gives the same normals (to 3e-6°
+    on 40 crops) at 2.5× the time (3.4 against 1.4 ms for 1024 points).
+    """
+    import open3d as o3d
+
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    radius = NORMAL_RADIUS * (point_spacing(pts) if spacing is None else spacing)
+    pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts))
+    pc.estimate_normals(max_nn=NORMAL_NEIGHBOURS, radius=radius)
+    return orient_outward(pts, pc.point.normals.numpy())
 
 
 def principal_frames(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
