@@ -37,7 +37,7 @@ def _channel_matmul(weight: torch.Tensor, x: torch.Tensor, pooled: torch.Tensor 
     b, c = x.shape[:2]
     w = weight if pooled is None else weight[:, :c]
     out = torch.bmm(w.expand(b, -1, -1), x.reshape(b, c, -1)).reshape(b, weight.shape[0], *x.shape[2:])  # [B, O, 3, ...]
-    return out if pooled is None else out + _channel_matmul(weight[:, c:], pooled)
+    return out if pooled is None else out.add_(_channel_matmul(weight[:, c:], pooled))  # in place: bmm keeps no output for its gradient
 
 
 def _with_pooled(x: torch.Tensor, pooled: torch.Tensor | None) -> torch.Tensor:
@@ -80,7 +80,7 @@ def _vn_leaky_relu(p: torch.Tensor, d: torch.Tensor, negative_slope: float) -> t
     """Keep ``p`` where ``⟨p, d⟩ ≥ 0``; elsewhere remove (a fraction ``1 − slope`` of) its component along ``d``."""
     dot = _vector_dot(p, d)  # [B, C, 1, ...]
     d_norm_sq = _vector_dot(d, d)
-    coeff = dot.clamp(max=0.0) / (d_norm_sq + EPS)  # 0 where ⟨p, d⟩ ≥ 0
+    coeff = dot.clamp_(max=0.0).div_(d_norm_sq.add_(EPS))  # 0 where ⟨p, d⟩ ≥ 0; in place on the fresh dot products
     return torch.addcmul(p, coeff, d, value=-(1.0 - negative_slope))  # one fused pass (2-3x faster on CPU)
 
 
@@ -207,4 +207,4 @@ class VNResnetBlock(nn.Module):
         linear in it (the first direction, the shortcut) then act on the pooled part once per cloud,
         not once per point — the same result, ~30 % fewer multiply-adds."""
         dx = self.fc_1(self.actvn_1(self.fc_0(self.actvn_0(x, pooled))))
-        return dx + (_with_pooled(x, pooled) if self.shortcut is None else self.shortcut(x, pooled))
+        return dx.add_(_with_pooled(x, pooled) if self.shortcut is None else self.shortcut(x, pooled))  # in place: a fresh product
