@@ -39,7 +39,8 @@ def fpfh(points: np.ndarray, spacing: float, normals: np.ndarray | None = None) 
 
     pts = np.ascontiguousarray(points, dtype=np.float64)
     pc = o3d.t.geometry.PointCloud(o3d.core.Tensor(pts))
-    pc.point.normals = o3d.core.Tensor(np.ascontiguousarray(estimate_normals(pts, spacing) if normals is None else normals, dtype=np.float64))
+    known = estimate_normals(pts, spacing) if normals is None else normals
+    pc.point.normals = o3d.core.Tensor(np.ascontiguousarray(known, dtype=np.float64))
     feature = o3d.t.pipelines.registration.compute_fpfh_feature(pc, max_nn=defaults.FPFH_NEIGHBOURS, radius=defaults.FPFH_RADIUS * spacing)
     return feature.numpy()
 
