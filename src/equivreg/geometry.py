@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from .errors import DegenerateInputError
@@ -29,6 +30,7 @@ __all__ = [
     "random_rotation",
     "uniform_rotation",
     "rotation_error_deg",
+    "relative_angle_deg",
     "chordal_distance",
     "matrix_to_quaternion",
     "quaternion_to_matrix",
@@ -109,6 +111,21 @@ def rotation_error_deg(R_est: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
     """
     q = matrix_to_quaternion(R_est.transpose(-1, -2) @ R_gt)  # [..., 4] wxyz, w >= 0
     return torch.rad2deg(2.0 * torch.atan2(q[..., 1:].norm(dim=-1), q[..., 0]))
+
+
+def relative_angle_deg(R_est: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
+    """:func:`rotation_error_deg` in numpy, ``[...]``: ``atan2(‖M − Mᵀ‖/√2, tr M − 1)`` of ``M = R_estᵀ R_gt``
+    (twice the sine and the cosine of the angle, each to rounding: accurate at every angle, 0° and 180°
+    included). A handful of numpy calls where the torch version takes thirty small ones: verification
+    threads meet the GIL at every call.
+
+    >>> Rz = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    >>> bool(np.allclose(relative_angle_deg(np.stack([np.eye(3), Rz]), np.eye(3)), [0.0, 90.0]))
+    True
+    """
+    M = np.swapaxes(np.asarray(R_est, dtype=np.float64), -1, -2) @ np.asarray(R_gt, dtype=np.float64)
+    skew = np.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], axis=-1)
+    return np.degrees(np.arctan2(np.linalg.norm(skew, axis=-1), np.trace(M, axis1=-2, axis2=-1) - 1.0))
 
 
 def chordal_distance(R_est: torch.Tensor, R_gt: torch.Tensor, *, squared: bool = True) -> torch.Tensor:

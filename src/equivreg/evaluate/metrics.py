@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from ..geometry import matrix_to_quaternion, rotation_error_deg
+from ..geometry import matrix_to_quaternion, relative_angle_deg
 
 __all__ = [
     "CHAMFER_RECALL", "RMSE_RECALL_M", "RECALL_RE_DEG", "RECALL_TE_M", "rotation_errors", "translation_errors", "modified_chamfer",
@@ -39,7 +39,7 @@ def rotation_errors(R_est: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
     >>> bool(np.allclose(rotation_errors(np.stack([np.eye(3), Rz]), np.stack([np.eye(3), np.eye(3)])), [0.0, 90.0]))
     True
     """
-    return rotation_error_deg(torch.tensor(np.asarray(R_est, dtype=np.float64)), torch.tensor(np.asarray(R_gt, dtype=np.float64))).numpy()
+    return relative_angle_deg(R_est, R_gt)
 
 
 def translation_errors(t_est: np.ndarray, t_gt: np.ndarray) -> np.ndarray:

@@ -83,10 +83,18 @@ def knn_indices(points: torch.Tensor, k: int) -> torch.Tensor:
         tol = 1e-9 if points.dtype == torch.float64 else 1e-5
         quantum = tol * r2.mean(dim=1).clamp_min(torch.finfo(points.dtype).tiny)  # [B]
         bins = torch.floor(d2c / quantum.view(-1, 1, 1))
-        key = r2.gather(1, idx.flatten(1)).view_as(idx)
-        order = key.argsort(dim=-1, stable=True)  # secondary key first...
-        order = order.gather(-1, bins.gather(-1, order).argsort(dim=-1, stable=True))  # ...then stable by distance
-        return idx.gather(-1, order[..., :k])
+        nearest = idx[..., :k].clone()
+        # Points whose k + 1 nearest have no tie keep the search's order (the sort below would too):
+        # noisy real clouds have almost none; only the others are sorted.
+        tied = (bins[..., 1 : k + 1] == bins[..., :k]).any(dim=-1) if m > k else torch.ones(bins.shape[:2], dtype=torch.bool)
+        if tied.any():
+            cloud, point = tied.nonzero(as_tuple=True)
+            candidates, bins = idx[cloud, point], bins[cloud, point]  # [T, K']
+            key = r2[cloud[:, None], candidates]
+            order = key.argsort(dim=-1, stable=True)  # secondary key first...
+            order = order.gather(-1, bins.gather(-1, order).argsort(dim=-1, stable=True))  # ...then stable by distance
+            nearest[cloud, point] = candidates.gather(-1, order[..., :k])
+        return nearest
 
 
 def ball_indices(points: torch.Tensor, k: int, radius: float, generator: torch.Generator | None = None) -> torch.Tensor:

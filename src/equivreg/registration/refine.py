@@ -95,7 +95,7 @@ def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ta
             active, rot, moved, dist, idx, near, k = active[good], rot[good], moved[good], dist[good], idx[good], near[good], int(good.sum())
         normal = target_normals[idx]  # [k, N, 3]
         residual = ((tgt[idx] - moved) * normal).sum(axis=2) * near  # [k, N]
-        jac = np.concatenate([np.cross(moved, normal), normal], axis=2) * near[..., None]  # [k, N, 6]: (ω, δ)
+        jac = _plane_jacobian(moved, normal, near)  # [k, N, 6]
         hess = jac.transpose(0, 2, 1) @ jac  # [k, 6, 6]
         damp = 1e-9 * np.trace(hess, axis1=1, axis2=2)[:, None, None] * np.eye(6) + 1e-300 * np.eye(6)
         step = np.linalg.solve(hess + damp, jac.transpose(0, 2, 1) @ residual[..., None])[..., 0]  # [k, 6]
@@ -105,6 +105,18 @@ def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ta
     refined = np.zeros(len(rotations), dtype=bool)
     refined[active] = True
     return rotations, shift + centre, refined
+
+
+def _plane_jacobian(moved: np.ndarray, normal: np.ndarray, near: np.ndarray) -> np.ndarray:
+    """Point-to-plane rows ``[p × n, n]`` ``[k, N, 6]`` (rotation ω, then translation δ) of the matched
+    points (``near``; zero rows elsewhere). The cross product by components: ``np.cross`` moves axes
+    in Python, a tenth of the polish's time on 1024-point pairs."""
+    jac = np.empty(moved.shape[:2] + (6,))
+    for row, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):
+        np.multiply(moved[..., a], normal[..., b], out=jac[..., row])
+        jac[..., row] -= moved[..., b] * normal[..., a]
+    jac[..., 3:] = normal
+    return np.multiply(jac, near[..., None], out=jac)
 
 
 def icp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None, *, method: str = "point-to-plane",

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..geometry import matrix_to_quaternion
+from ..geometry import matrix_to_quaternion, relative_angle_deg
 from . import defaults
 from .options import Align, Refine
 from .refine import poses
@@ -168,7 +168,7 @@ class RegistrationResult:
     @property
     def angle_deg(self) -> float:
         """Magnitude of the rotation in degrees."""
-        return float(np.degrees(2.0 * np.arctan2(np.linalg.norm(self.quaternion[1:]), abs(self.quaternion[0]))))
+        return float(relative_angle_deg(self.rotation, np.eye(3)))
 
     def apply(self, points: np.ndarray) -> np.ndarray:
         """Map source-frame points ``[N, 3]`` into the target frame."""

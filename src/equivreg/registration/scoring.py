@@ -15,10 +15,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from ..cloud import NearestNeighbours
-from ..geometry import rotation_error_deg
+from ..geometry import relative_angle_deg
 from . import defaults
 
 __all__ = ["scored_points", "alignment_score", "select", "rank", "Verified", "strided", "distinct_poses"]
@@ -54,8 +53,9 @@ def distinct_poses(rotations: np.ndarray, centres: np.ndarray, order: Sequence[i
     return chosen
 
 
-def _trimmed_mean(d: np.ndarray, trim: float) -> float:
-    return float(np.sort(d)[: max(1, int(trim * len(d)))].mean())
+def _trimmed_means(d: np.ndarray, trim: float) -> np.ndarray:
+    """``[K]``: the mean of each row's closest ``trim`` fraction of ``d`` ``[K, N]``."""
+    return np.sort(d, axis=1)[:, : max(1, int(trim * d.shape[1]))].mean(axis=1)
 
 
 def alignment_score(source: np.ndarray, target: np.ndarray, rotation: np.ndarray, translation: np.ndarray | None = None,
@@ -75,15 +75,25 @@ def alignment_score(source: np.ndarray, target: np.ndarray, rotation: np.ndarray
     """
     if translation is None:
         translation = target.mean(axis=0) - rotation @ source.mean(axis=0)
-    tree_s, tree_t = trees if trees is not None else (NearestNeighbours(source), NearestNeighbours(target))
-    moved, back = source @ rotation.T + translation, (target - translation) @ rotation  # in the other's frame
-    forward, i_t = tree_t.query(moved)
-    backward, i_s = tree_s.query(back)
+    trees = trees if trees is not None else (NearestNeighbours(source), NearestNeighbours(target))
+    return float(_alignment_scores(source, target, np.asarray(rotation)[None], np.asarray(translation)[None], trees, normals, trim)[0])
+
+
+def _alignment_scores(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray,
+                      trees: tuple[NearestNeighbours, NearestNeighbours], normals: tuple[np.ndarray, np.ndarray] | None,
+                      trim: float = defaults.TRIM) -> np.ndarray:
+    """:func:`alignment_score` of every pose ``[K, 3, 3]``, ``[K, 3]`` at once: ``[K]`` (one query of all
+    the moved points each way, not two a pose: verification's threads meet the GIL at every call)."""
+    k, tree_s, tree_t = len(rotations), *trees
+    moved = source @ rotations.transpose(0, 2, 1) + translations[:, None]  # [K, N, 3] in the target's frame
+    back = (target[None] - translations[:, None]) @ rotations  # [K, M, 3] in the source's frame
+    forward, i_t = (a.reshape(k, -1) for a in tree_t.query(moved.reshape(-1, 3)))
+    backward, i_s = (a.reshape(k, -1) for a in tree_s.query(back.reshape(-1, 3)))
     if normals is not None:
         n_s, n_t = normals
-        forward = np.abs(((moved - target[i_t]) * n_t[i_t]).sum(axis=1))
-        backward = np.abs(((back - source[i_s]) * n_s[i_s]).sum(axis=1))
-    return 0.5 * (_trimmed_mean(forward, trim) + _trimmed_mean(backward, trim))
+        forward = np.abs(((moved - target[i_t]) * n_t[i_t]).sum(axis=2))
+        backward = np.abs(((back - source[i_s]) * n_s[i_s]).sum(axis=2))
+    return 0.5 * (_trimmed_means(forward, trim) + _trimmed_means(backward, trim))
 
 
 def select(source: np.ndarray, target: np.ndarray, candidates: Sequence[np.ndarray],
@@ -102,9 +112,13 @@ def select(source: np.ndarray, target: np.ndarray, candidates: Sequence[np.ndarr
     if normals is not None:
         normals = (strided(normals[0], len(source), max_points), strided(normals[1], len(target), max_points))
     source, target = scored_points(source, max_points), scored_points(target, max_points)
+    rotations = np.asarray(candidates, dtype=np.float64).reshape(-1, 3, 3)
+    if translations is None:
+        translations = target.mean(axis=0) - rotations @ source.mean(axis=0)
+    elif len(translations) != len(rotations):
+        raise ValueError(f"{len(rotations)} candidates but {len(translations)} translations")
     trees = (NearestNeighbours(source), NearestNeighbours(target))
-    ts = [None] * len(candidates) if translations is None else translations
-    scores = [alignment_score(source, target, R, t, trees=trees, normals=normals) for R, t in zip(candidates, ts, strict=True)]
+    scores = _alignment_scores(source, target, rotations, np.asarray(translations, dtype=np.float64).reshape(-1, 3), trees, normals).tolist()
     return int(np.argmin(scores)), scores
 
 
@@ -171,7 +185,7 @@ def rank(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translat
         top = max(candidates, key=prefer.__getitem__)
         replaced = bool(prefer[top] - prefer[best] > prefer_by)
         best = top if replaced else best
-    angles = rotation_error_deg(torch.from_numpy(rotations), torch.from_numpy(rotations[best]).expand(len(rotations), 3, 3)).tolist()
+    angles = relative_angle_deg(rotations, rotations[best]).tolist()
     distinct = [k for k in candidates if angles[k] >= defaults.DISTINCT_DEG]
     runner: tuple[float, ...] | None = None
     if distinct and prefer is None:
