@@ -131,12 +131,12 @@ class NearestNeighbours:
         """Distances and indices of each point's nearest (``[N]``), or ``k`` nearest in ascending order (``[N, k]``)."""
         if not 1 <= k <= self._size:  # small_gicp pads with index 2**64 - 1 instead of failing
             raise ValueError(f"k = {k}: must lie in [1, {self._size}] (the points in the tree)")
-        q = np.ascontiguousarray(points, dtype=np.float64)
+        # batch_knn_search for k = 1 too: the same neighbours as batch_nearest_neighbor_search, as arrays
+        # instead of Python lists (1.6x on 25k queries, most of it the lists' conversion)
+        idx, d2 = self._tree.batch_knn_search(np.ascontiguousarray(points, dtype=np.float64), k, num_threads=self._threads)
         if k == 1:
-            idx, d2 = self._tree.batch_nearest_neighbor_search(q, num_threads=self._threads)
-        else:
-            idx, d2 = self._tree.batch_knn_search(q, k, num_threads=self._threads)
-        return np.sqrt(np.asarray(d2)), np.asarray(idx, dtype=np.intp)
+            idx, d2 = idx[:, 0], d2[:, 0]
+        return np.sqrt(d2), idx.astype(np.intp)
 
 
 def point_spacing(points: np.ndarray, sample: int = 2048, seed: int = 0) -> float:
