@@ -86,7 +86,7 @@ def knn_indices(points: torch.Tensor, k: int) -> torch.Tensor:
         nearest = idx[..., :k].clone()
         # Points whose k + 1 nearest have no tie keep the search's order (the sort below would too):
         # noisy real clouds have almost none; only the others are sorted.
-        tied = (bins[..., 1 : k + 1] == bins[..., :k]).any(dim=-1) if m > k else torch.ones(bins.shape[:2], dtype=torch.bool)
+        tied = (bins[..., 1 : k + 1] == bins[..., :k]).any(dim=-1) if m > k else torch.ones(bins.shape[:2], dtype=torch.bool, device=bins.device)
         if tied.any():
             cloud, point = tied.nonzero(as_tuple=True)
             candidates, bins = idx[cloud, point], bins[cloud, point]  # [T, K']
