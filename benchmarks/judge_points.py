@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from equivreg.cloud import point_spacing
-from equivreg.registration.judge import GRAPH_NEIGHBOURS, MATCHED, PairGeometry, shipped_judge
+from equivreg.registration.judge import MATCHED, PairGeometry, point_residuals, shipped_judge
 from judge_fit import first, load_split, share
 
 #: Poses a training pair contributes: its right ones (at most half of these), then wrong ones, half of them
@@ -38,22 +38,15 @@ CHANNELS = 6
 
 def point_features(g: PairGeometry, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``[K, n, CHANNELS]`` each way (source onto target, target back onto source) for poses ``[K, 3, 3]``, ``[K, 3]``."""
-    Rt = R.transpose(0, 2, 1)
-    return (_one_way((g.source @ Rt + t[:, None]), g.source_normals @ Rt, g, 1),
-            _one_way((g.target[None] - t[:, None]) @ R, g.target_normals @ R, g, 0))
+    return tuple(_channels(*way, g.graphs[1 - other]) for way, other in zip(point_residuals(g, R, t), (1, 0)))
 
 
-def _one_way(points: np.ndarray, normals: np.ndarray, g: PairGeometry, other: int) -> np.ndarray:
-    k, n = points.shape[:2]
-    into, into_normals = (g.source, g.source_normals) if other == 0 else (g.target, g.target_normals)
-    d, i = g.trees[other].query(points.reshape(-1, 3))
-    d, i = d.reshape(k, n) / g.spacing, i.reshape(k, n)
-    plane = np.abs(((points - into[i]) * into_normals[i]).sum(axis=2)) / g.spacing
-    cos = np.abs((normals * into_normals[i]).sum(axis=2))
+def _channels(d: np.ndarray, plane: np.ndarray, cos: np.ndarray, graph: np.ndarray) -> np.ndarray:
+    """One way's residuals ``[K, N]`` (:func:`~equivreg.registration.judge.point_residuals`) as the network's
+    channels, on every ``⌈N / POINTS⌉``-th point (``graph``: each point's neighbours in its own cloud)."""
     logd = np.log1p(np.minimum(d, 50.0))
     matched = (d <= MATCHED).astype(np.float64)
-    graph = g.graphs[1 - other]
-    rows = np.s_[:: -(-n // POINTS)]
+    rows = np.s_[:: -(-d.shape[1] // POINTS)]
     return np.stack([logd, np.log1p(np.minimum(plane, 50.0)), cos, matched, matched[:, graph].mean(axis=2),
                      logd[:, graph].mean(axis=2)], axis=2)[:, rows].astype(np.float32)
 

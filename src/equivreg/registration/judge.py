@@ -20,7 +20,7 @@ import numpy as np
 from ..cloud import NearestNeighbours
 from ..models.model import WEIGHTS_DIR
 
-__all__ = ["pose_features", "FEATURES", "Judge", "PairGeometry", "shipped_judge"]
+__all__ = ["pose_features", "point_residuals", "FEATURES", "Judge", "PairGeometry", "shipped_judge"]
 
 #: Distances (in target point spacings) at which the shares of points within them are features.
 DISTANCE_EDGES = (0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 8.0)
@@ -71,27 +71,40 @@ def pose_features(pair: PairGeometry, rotations: np.ndarray, translations: np.nd
     >>> f.shape, bool(f[0, 0] == 1.0)  # every point of an exact copy lies within half a spacing
     ((1, 34), True)
     """
-    R = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
-    t = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
-    Rt = R.transpose(0, 2, 1)  # batched matmuls, not einsum: ~10x faster
-    forward = _one_way(pair.source @ Rt + t[:, None], pair.source_normals @ Rt, pair, 1)
-    backward = _one_way((pair.target[None] - t[:, None]) @ R, pair.target_normals @ R, pair, 0)
+    ways = point_residuals(pair, rotations, translations)
+    forward, backward = _summaries(pair, *ways[0], other=1), _summaries(pair, *ways[1], other=0)
     return np.concatenate([forward[0], backward[0], forward[1], backward[1]], axis=1)
 
 
-def _one_way(points: np.ndarray, normals: np.ndarray, pair: PairGeometry, other: int) -> tuple[np.ndarray, np.ndarray]:
-    """One direction's features of ``K`` poses: one cloud moved into cloud ``other``'s frame, its
-    points and normals ``[K, N, 3]``: the distance shares ``[K, 14]`` and the matched points' ``[K, 3]``."""
+def point_residuals(pair: PairGeometry, rotations: np.ndarray, translations: np.ndarray) -> tuple[tuple[np.ndarray, ...], ...]:
+    """Each point's residuals under every pose, both ways (the source moved onto the target, then the target
+    moved back onto the source): per way ``(distance, point-to-plane distance, normals' |cos|)``, each ``[K, N]``,
+    distances in target spacings, to the nearest point of the other cloud."""
+    R = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
+    t = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
+    Rt = R.transpose(0, 2, 1)  # batched matmuls, not einsum: ~10x faster
+    return (_one_way(pair.source @ Rt + t[:, None], pair.source_normals @ Rt, pair, 1),
+            _one_way((pair.target[None] - t[:, None]) @ R, pair.target_normals @ R, pair, 0))
+
+
+def _one_way(points: np.ndarray, normals: np.ndarray, pair: PairGeometry, other: int) -> tuple[np.ndarray, ...]:
+    """One cloud's points and normals ``[K, N, 3]`` moved into cloud ``other``'s frame: their residuals there."""
     k, n = points.shape[:2]
     into, into_normals = (pair.source, pair.source_normals) if other == 0 else (pair.target, pair.target_normals)
     d, i = pair.trees[other].query(points.reshape(-1, 3))
     d, i = d.reshape(k, n) / pair.spacing, i.reshape(k, n)
     plane = np.abs(((points - into[i]) * into_normals[i]).sum(axis=2)) / pair.spacing
+    return d, plane, np.abs((normals * into_normals[i]).sum(axis=2))
+
+
+def _summaries(pair: PairGeometry, d: np.ndarray, plane: np.ndarray, cos: np.ndarray, *, other: int) -> tuple[np.ndarray, np.ndarray]:
+    """One direction's features of ``K`` poses from its residuals (moved into cloud ``other``): the distance
+    shares ``[K, 14]`` and the matched points' ``[K, 3]``."""
+    k = len(d)
     edges = np.asarray(DISTANCE_EDGES)
     shares = np.concatenate([(d[..., None] <= edges).mean(axis=1), (plane[..., None] <= edges).mean(axis=1)], axis=1)
     matched = d <= MATCHED
     count = matched.sum(axis=1)
-    cos = np.abs((normals * into_normals[i]).sum(axis=2))
     mean_cos = np.divide((cos * matched).sum(axis=1), count, out=np.zeros(k), where=count > 0)
     agreeing = np.divide(((cos > NORMALS_AGREE) & matched).sum(axis=1), count, out=np.zeros(k), where=count > 0)
     graph = pair.graphs[1 - other]

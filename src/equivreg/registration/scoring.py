@@ -73,17 +73,18 @@ def alignment_score(source: np.ndarray, target: np.ndarray, rotation: np.ndarray
     Symmetric because one direction alone lets a sparse or partial cloud hide inside a wrong pose of
     the other (on ModelNet10 resampled pairs it chose fewer flipped poses: 10 % against 12 %).
     """
-    if translation is None:
-        translation = target.mean(axis=0) - rotation @ source.mean(axis=0)
     trees = trees if trees is not None else (NearestNeighbours(source), NearestNeighbours(target))
-    return float(_alignment_scores(source, target, np.asarray(rotation)[None], np.asarray(translation)[None], trees, normals, trim)[0])
+    return float(_alignment_scores(source, target, np.asarray(rotation)[None], None if translation is None else np.asarray(translation)[None],
+                                   trees, normals, trim)[0])
 
 
-def _alignment_scores(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray,
+def _alignment_scores(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, translations: np.ndarray | None,
                       trees: tuple[NearestNeighbours, NearestNeighbours], normals: tuple[np.ndarray, np.ndarray] | None,
                       trim: float = defaults.TRIM) -> np.ndarray:
-    """:func:`alignment_score` of every pose ``[K, 3, 3]``, ``[K, 3]`` at once: ``[K]`` (one query of all
-    the moved points each way, not two a pose: verification's threads meet the GIL at every call)."""
+    """:func:`alignment_score` of every pose ``[K, 3, 3]``, ``[K, 3]`` (``None``: centroids aligned) at once: ``[K]``
+    (one query of all the moved points each way, not two a pose: verification's threads meet the GIL at every call)."""
+    if translations is None:
+        translations = target.mean(axis=0) - rotations @ source.mean(axis=0)
     k, tree_s, tree_t = len(rotations), *trees
     moved = source @ rotations.transpose(0, 2, 1) + translations[:, None]  # [K, N, 3] in the target's frame
     back = (target[None] - translations[:, None]) @ rotations  # [K, M, 3] in the source's frame
@@ -113,12 +114,12 @@ def select(source: np.ndarray, target: np.ndarray, candidates: Sequence[np.ndarr
         normals = (strided(normals[0], len(source), max_points), strided(normals[1], len(target), max_points))
     source, target = scored_points(source, max_points), scored_points(target, max_points)
     rotations = np.asarray(candidates, dtype=np.float64).reshape(-1, 3, 3)
-    if translations is None:
-        translations = target.mean(axis=0) - rotations @ source.mean(axis=0)
-    elif len(translations) != len(rotations):
-        raise ValueError(f"{len(rotations)} candidates but {len(translations)} translations")
+    if translations is not None:
+        if len(translations) != len(rotations):
+            raise ValueError(f"{len(rotations)} candidates but {len(translations)} translations")
+        translations = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
     trees = (NearestNeighbours(source), NearestNeighbours(target))
-    scores = _alignment_scores(source, target, rotations, np.asarray(translations, dtype=np.float64).reshape(-1, 3), trees, normals).tolist()
+    scores = _alignment_scores(source, target, rotations, translations, trees, normals).tolist()
     return int(np.argmin(scores)), scores
 
 
