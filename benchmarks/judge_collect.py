@@ -13,6 +13,12 @@ scan-to-model and 3dmatch (``--limit`` each), and ``tune-3dmatch``: 3DMatch pair
 Per pair one ``.npz`` under ``--out/<split>/``: both clouds, their normals, every polished pose of
 ``replay_partial.pair_poses`` (frame, search and FPFH-RANSAC starts, none pruned) with its rotation
 error, and the true pose. An existing file is kept (the collection resumes).
+
+    .venv/bin/python benchmarks/judge_collect.py --further runs/judge --out runs/judge-15 [--steps 10]
+
+instead polishes every pose of a collection ``--steps`` more (the polish going on from step
+``POLISH_STEPS``, as ``verify``'s ``JUDGED_STEPS`` do) into ``--out``: the poses the judge is shown
+where no ICP follows.
 """
 
 from __future__ import annotations
@@ -25,11 +31,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from equivreg.cloud import estimate_normals
+from equivreg.cloud import estimate_normals, point_spacing
 from equivreg.data.sources import discover
 from equivreg.data.perturb import adjacent_frames_pair
 from equivreg.data.scans import SEVEN_SCENES_TEST_FROM, SevenScenesSequence
 from equivreg.evaluate.benchmark import MODELNET10_VOXELS, Case, _mesh_cases, _shift, _unit_mesh, data_root, make_cases
+from equivreg.evaluate.metrics import rotation_errors
+from equivreg.registration import defaults
+from equivreg.registration.refine import _polish
 from ranker_partial import training_cases
 from replay_partial import pair_poses
 
@@ -85,6 +94,20 @@ def save(job: tuple[Path, object]) -> None:
     print(path, f"{len(R)} poses, best {err.min():.1f}°", flush=True)
 
 
+def polish_further(job: tuple[Path, Path, int]) -> None:
+    """A collected pair's poses polished ``steps`` more (from step ``POLISH_STEPS`` on), saved to ``out``."""
+    path, out, steps = job
+    if out.exists():
+        return
+    with np.load(path) as z:
+        pair = dict(z)
+    R, t, _ = _polish(pair["source"], pair["target"], pair["rotations"], translations=pair["translations"],
+                      target_normals=pair["target_normals"], steps=steps, spacing=point_spacing(pair["target"]), prune=False,
+                      first_step=defaults.POLISH_STEPS)
+    pair.update(rotations=R, translations=t, errors=rotation_errors(R, np.broadcast_to(pair["rotation"], R.shape)))
+    np.savez_compressed(out, **pair)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="runs/judge")
@@ -95,8 +118,18 @@ def main() -> None:
     ap.add_argument("--data", default="data/mn10vox")
     ap.add_argument("--seed", type=int, default=321)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--further", help="a collection whose poses to polish --steps more into --out (collects nothing)")
+    ap.add_argument("--steps", type=int, default=defaults.JUDGED_STEPS)
     a = ap.parse_args()
     warnings.simplefilter("ignore")
+    if a.further:
+        jobs = []
+        for folder in sorted(p for p in Path(a.further).iterdir() if p.is_dir()):
+            (Path(a.out) / folder.name).mkdir(parents=True, exist_ok=True)
+            jobs += [(f, Path(a.out) / folder.name / f.name, a.steps) for f in sorted(folder.glob("*.npz"))]
+        with Pool(a.workers) as pool:
+            list(pool.imap_unordered(polish_further, jobs, chunksize=8))
+        return
     rng = np.random.default_rng(a.seed)
     jobs = []
     for split, cases in (("test-partial", make_cases("modelnet-partial", (180.0,), limit=a.limit, seed=0, asymmetric=True)[0]),

@@ -3,7 +3,7 @@ import pytest
 
 from equivreg import InputError, register
 from equivreg.cloud import estimate_normals, point_spacing
-from equivreg.registration import RegistrationOptions, defaults, rank, verify
+from equivreg.registration import RegistrationOptions, defaults, rank, verification, verify
 from equivreg.registration.judge import FEATURES, Judge, PairGeometry, pose_features, shipped_judge
 
 from ..conftest import asymmetric_cloud, rotated
@@ -86,6 +86,30 @@ def test_verify_asks_the_judge_only_when_the_fit_is_poor():
     avoid.append(fit.best)
     judged = verify(crop_s, crop_t, starts, judge=Recording(), propose=lambda s, t, n: _no_proposals())
     assert judged.widened and asked == [2] and judged.best == 1 - fit.best
+
+
+def test_only_poses_fitting_within_judged_ratio_are_polished_further_and_judged(monkeypatch):
+    """Before the judge, the poses fitting within ``JUDGED_RATIO`` of the best go on ``JUDGED_STEPS`` steps
+    (the polish going on from step ``POLISH_STEPS``); the others do not compete."""
+    asked, continued = [], []
+
+    class Recording:
+        def scores(self, features: np.ndarray) -> np.ndarray:
+            asked.append(len(features))
+            return np.arange(len(features), dtype=float)  # the last competing pose
+
+    real = verification._polish
+    monkeypatch.setattr(verification, "_polish", lambda s, t, rots, **kw: (kw.get("first_step") and continued.append(len(rots)))
+                        or real(s, t, rots, **kw))
+    crop_s, crop_t, turn = _terrain_crops(5)  # every frame rotation fits poorly
+    starts = np.stack([np.eye(3), turn])
+    fit = verify(crop_s, crop_t, starts, propose=lambda s, t, n: _no_proposals())
+    monkeypatch.setattr(defaults, "JUDGED_RATIO", 1.0)  # the best fit alone goes on
+    alone = verify(crop_s, crop_t, starts, judge=Recording(), propose=lambda s, t, n: _no_proposals())
+    assert asked == [1] and continued == [1] and alone.best == fit.best and np.isinf(alone.scores[1 - fit.best])
+    monkeypatch.setattr(defaults, "JUDGED_RATIO", np.inf)
+    both = verify(crop_s, crop_t, starts, judge=Recording(), propose=lambda s, t, n: _no_proposals())
+    assert asked == [1, 2] and continued == [1, 2] and both.best == 1
 
 
 def _no_proposals():

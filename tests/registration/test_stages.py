@@ -255,6 +255,22 @@ def test_polish_is_equivariant():
     assert np.allclose(t2, t @ G.T + h - np.einsum("kij,j->ki", R2, g), atol=1e-9)
 
 
+
+def test_a_polish_goes_on_as_one_polish_of_all_its_steps():
+    """``first_step``: 5 steps and then 10 more from step 5 give one 15-step polish's poses (the steps after
+    the prune see every point, capped), not a second polish started afresh on the prune's subsample."""
+    from equivreg.registration.refine import _polish
+
+    src, tgt, _ = _noisy_pair(24)
+    starts = axes_rotations(principal_frames(src)[1], principal_frames(tgt)[1])
+    kw = dict(target_normals=estimate_normals(tgt), spacing=point_spacing(tgt), prune=False)
+    R15, t15, _ = _polish(src, tgt, starts, translations=None, steps=15, **kw)
+    R5, t5, _ = _polish(src, tgt, starts, translations=None, steps=5, **kw)
+    R, t, _ = _polish(src, tgt, R5, translations=t5, steps=10, first_step=5, **kw)
+    assert np.allclose(R, R15, atol=1e-9) and np.allclose(t, t15, atol=1e-9)
+    R_fresh, _, _ = _polish(src, tgt, R5, translations=t5, steps=10, **kw)  # afresh: its first steps differ
+    assert not np.allclose(R_fresh, R15, atol=1e-9)
+
 def test_verify_flags_a_symmetric_shape_as_ambiguous():
     """An ellipsoid resampled twice: its 180° turns fit as well as the truth (runner-up ratio ≈ 1)."""
     rng = np.random.default_rng(22)

@@ -10,7 +10,7 @@ from __future__ import annotations
 __all__ = [
     "POINTS", "FPS_POOL", "BATCH_SIZE", "MAX_ENCODED_POINTS", "MAX_COORDINATE", "MAX_SEED", "MIN_GAP", "SPIN_GAP",
     "SPINS", "SEARCH_BASES", "SEARCH_POOL", "SEARCH_FIT", "FPFH_RADIUS", "FPFH_NEIGHBOURS", "DESCRIPTOR_POSES",
-    "RANSAC_TRIALS", "RANSAC_DRAWS", "EDGE_SIMILARITY", "RANSAC_INLIER", "DESCRIPTOR_POINTS", "DESCRIPTOR_POOL", "SUPPORT_TIE", "POLISH_STEPS", "JUDGED_STEPS", "PRUNE_AFTER", "PRUNE_RATIO", "PRUNE_POINTS", "TRIM", "CAP_AFTER",
+    "RANSAC_TRIALS", "RANSAC_DRAWS", "EDGE_SIMILARITY", "RANSAC_INLIER", "DESCRIPTOR_POINTS", "DESCRIPTOR_POOL", "SUPPORT_TIE", "POLISH_STEPS", "JUDGED_STEPS", "JUDGED_RATIO", "PRUNE_AFTER", "PRUNE_RATIO", "PRUNE_POINTS", "TRIM", "CAP_AFTER",
     "MATCH_CAP", "SCORE_POINTS", "DISTINCT_DEG", "TIE_RATIO", "AMBIGUOUS_RATIO", "JUDGE_MARGIN", "JUDGE_OVERRIDE", "FIT_FLOOR", "ICP_THRESHOLD",
     "ICP_MAX_ITERATIONS", "ICP_POSES", "DENSE_ICP_POSES", "FINISH_POINTS", "ICP_NORMAL_NEIGHBOURS", "ICP_POINTS", "ICP_TRANSLATION_EPS",
     "INLIER_THRESHOLD", "RELIABLE_FITNESS", "RELIABLE_RMSE", "RELIABLE_RMSE_SURFACE", "SURFACE_FIT_POINTS",
@@ -80,10 +80,14 @@ PRUNE_RATIO = 1.5
 #: most poses are still far off, a quarter of a 1024-point cloud steers and ranks them as well, and the
 #: batched default ran 1.24× the pairs/s (docs/tuning.md, ``PRUNE_POINTS``).
 PRUNE_POINTS = 256
-#: Where the judge chooses (a poor fit, no proposals' support: partial objects) and no ICP follows, every
-#: pose is polished this many steps more first: a scan against a whole model slides into place over more
+#: Where the judge chooses (a poor fit, no proposals' support: partial objects) and no ICP follows, the
+#: poses are polished this many steps more first (the polish going on): a scan against a whole model slides into place over more
 #: than ``POLISH_STEPS`` (scan to model recall@5° 0.489 → 0.639; docs/tuning.md, ``JUDGED_STEPS``).
 JUDGED_STEPS = 10
+#: ... those fitting within this ratio of the best one (point-to-plane, after ``POLISH_STEPS``), and only they
+#: compete before the judge: every max angle, 280 pairs a suite, recall@5° and the flag within 1–4 pairs of
+#: every pose's, in 0.6–0.8× the time on those pairs (docs/tuning.md, ``JUDGED_RATIO``).
+JUDGED_RATIO = 2.0
 #: Fraction of closest matches kept by the polish and by the fit score (partial overlap, outliers).
 TRIM = 0.9
 #: From this polish step on, matches farther than ``MATCH_CAP`` target point spacings are dropped too

@@ -58,12 +58,15 @@ def polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, tar
 
 def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, target_normals: np.ndarray,
             translations: np.ndarray | None, steps: int, trim: float = defaults.TRIM,
-            spacing: float | None = None, capped: np.ndarray | None = None, prune: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            spacing: float | None = None, capped: np.ndarray | None = None, prune: bool = True,
+            first_step: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`polish`, and ``[K]`` whether each pose was refined to the end (``False``: pruned after
     ``PRUNE_AFTER`` steps, far worse than the best: it cannot win by fit, and need not be scored;
     ``prune=False``: none is).
     ``capped`` ``[K]``: poses whose matches beyond ``MATCH_CAP`` are dropped from the first step on
-    (poses that start on the overlap, :class:`~equivreg.registration.Proposal`'s ``capped``)."""
+    (poses that start on the overlap, :class:`~equivreg.registration.Proposal`'s ``capped``).
+    ``first_step``: the polish goes on from that step (poses already polished that many steps): steps
+    ``first_step`` … ``first_step + steps − 1``, each as it would run in one polish of them all."""
     rotations = np.array(rotations, dtype=np.float64)  # [K, 3, 3], a copy: refined in place
     centre = target.mean(axis=0)
     tgt = target - centre  # [M, 3], centred: the linearisation's origin
@@ -76,7 +79,7 @@ def _polish(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ta
     coarse = strided(source, len(source), defaults.PRUNE_POINTS)  # the points matched up to the prune
     active = np.arange(len(rotations))  # the poses still refined
     capped = np.zeros(len(rotations), dtype=bool) if capped is None else np.asarray(capped, dtype=bool)
-    for i in range(steps):
+    for i in range(first_step, first_step + steps):
         rot, k = rotations[active], len(active)
         points = coarse if i <= defaults.PRUNE_AFTER else source
         n = len(points)

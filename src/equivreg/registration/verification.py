@@ -13,7 +13,7 @@ from . import defaults
 from .correspondence import Proposal
 from .judge import Judge, PairGeometry, pose_features
 from .refine import Refiner, _polish, poses
-from .scoring import Verified, distinct_poses, rank, scored_points, strided
+from .scoring import Verified, distinct_poses, rank, scored_points, select, strided
 
 __all__ = ["verify", "Proposer"]
 
@@ -49,7 +49,8 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
     than ``max_points`` are used at every ``⌈N / max_points⌉``-th point. ``normals``: of each cloud,
     ``[N, 3]`` unit vectors where the input had them (``None``: estimated). ``judge``: once widened
     (and unless the proposals have a ``support``, which then judges: dense scans), every pose is
-    polished to the end (none pruned) — without ``refine``, ``JUDGED_STEPS`` steps further — and the one it
+    polished to the end (none pruned) — without ``refine``, those fitting within ``JUDGED_RATIO`` of the
+    best then ``JUDGED_STEPS`` steps further, and only they compete — and the one it
     scores highest among those competing is kept
     where it scores it more than ``JUDGE_OVERRIDE`` above the best fit's
     (:class:`~equivreg.registration.judge.Judge`: on partial pairs the best fit is often a wrong flip
@@ -124,9 +125,11 @@ def verify(source: np.ndarray, target: np.ndarray, rotations: np.ndarray, *, ste
             R2, t2, refined2 = _polish(src, tgt, extra[:, :3, :3], translations=extra[:, :3, 3], target_normals=scored_normals[1],
                                        steps=steps, spacing=spacing, capped=capped, prune=not judging())
             starts, R, t, refined = np.r_[starts, extra], np.r_[R, R2], np.r_[t, t2], np.r_[refined, refined2]
-        if judging() and refine is None:  # the judge compares poses polished further (with refine, ICP does)
-            R, t, _ = _polish(src, tgt, R, translations=t, target_normals=scored_normals[1], steps=defaults.JUDGED_STEPS,
-                              spacing=spacing, prune=False)
+        if judging() and refine is None:  # the judge compares the best fits polished further (with refine, ICP does)
+            fits = np.asarray(select(src, tgt, list(R), list(t), max_points=max_points, normals=scored_normals)[1])
+            refined = fits <= defaults.JUDGED_RATIO * fits.min()
+            R[refined], t[refined], _ = _polish(src, tgt, R[refined], translations=t[refined], target_normals=scored_normals[1],
+                                                steps=defaults.JUDGED_STEPS, spacing=spacing, prune=False, first_step=steps)
         if len(extra) or judging():
             ranked = ranking(R, t, refined)
     origin = np.arange(len(R))
