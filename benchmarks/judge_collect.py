@@ -14,11 +14,11 @@ Per pair one ``.npz`` under ``--out/<split>/``: both clouds, their normals, ever
 ``replay_partial.pair_poses`` (frame, search and FPFH-RANSAC starts, none pruned) with its rotation
 error, and the true pose. An existing file is kept (the collection resumes).
 
-    .venv/bin/python benchmarks/judge_collect.py --further runs/judge --out runs/judge-15 [--steps 10]
+    .venv/bin/python benchmarks/judge_collect.py --further runs/judge --out runs/judge-15 [--steps 10] [--from-step 5]
 
 instead polishes every pose of a collection ``--steps`` more (the polish going on from step
-``POLISH_STEPS``, as ``verify``'s ``JUDGED_STEPS`` do) into ``--out``: the poses the judge is shown
-where no ICP follows.
+``--from-step``, by default ``POLISH_STEPS``, as ``verify``'s ``JUDGED_STEPS`` do) into ``--out``: the
+poses the judge is shown where no ICP follows.
 """
 
 from __future__ import annotations
@@ -94,16 +94,16 @@ def save(job: tuple[Path, object]) -> None:
     print(path, f"{len(R)} poses, best {err.min():.1f}°", flush=True)
 
 
-def polish_further(job: tuple[Path, Path, int]) -> None:
-    """A collected pair's poses polished ``steps`` more (from step ``POLISH_STEPS`` on), saved to ``out``."""
-    path, out, steps = job
+def polish_further(job: tuple[Path, Path, int, int]) -> None:
+    """A collected pair's poses (polished ``first_step`` steps) polished ``steps`` more, saved to ``out``."""
+    path, out, steps, first_step = job
     if out.exists():
         return
     with np.load(path) as z:
         pair = dict(z)
     R, t, _ = _polish(pair["source"], pair["target"], pair["rotations"], translations=pair["translations"],
                       target_normals=pair["target_normals"], steps=steps, spacing=point_spacing(pair["target"]), prune=False,
-                      first_step=defaults.POLISH_STEPS)
+                      first_step=first_step)
     pair.update(rotations=R, translations=t, errors=rotation_errors(R, np.broadcast_to(pair["rotation"], R.shape)))
     np.savez_compressed(out, **pair)
 
@@ -120,13 +120,14 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--further", help="a collection whose poses to polish --steps more into --out (collects nothing)")
     ap.add_argument("--steps", type=int, default=defaults.JUDGED_STEPS)
+    ap.add_argument("--from-step", type=int, default=defaults.POLISH_STEPS, help="how many steps --further's poses were polished")
     a = ap.parse_args()
     warnings.simplefilter("ignore")
     if a.further:
         jobs = []
         for folder in sorted(p for p in Path(a.further).iterdir() if p.is_dir()):
             (Path(a.out) / folder.name).mkdir(parents=True, exist_ok=True)
-            jobs += [(f, Path(a.out) / folder.name / f.name, a.steps) for f in sorted(folder.glob("*.npz"))]
+            jobs += [(f, Path(a.out) / folder.name / f.name, a.steps, a.from_step) for f in sorted(folder.glob("*.npz"))]
         with Pool(a.workers) as pool:
             list(pool.imap_unordered(polish_further, jobs, chunksize=8))
         return

@@ -81,12 +81,12 @@ PRUNE_RATIO = 1.5
 #: batched default ran 1.24× the pairs/s (docs/tuning.md, ``PRUNE_POINTS``).
 PRUNE_POINTS = 256
 #: Where the judge chooses (a poor fit, no proposals' support: partial objects) and no ICP follows, the
-#: poses are polished this many steps more first (the polish going on): a scan against a whole model slides into place over more
-#: than ``POLISH_STEPS`` (scan to model recall@5° 0.489 → 0.639; docs/tuning.md, ``JUDGED_STEPS``).
+#: poses go on this many polish steps first: a scan against a whole model slides into place over more
+#: than ``POLISH_STEPS`` (scan to model recall@5° 0.489 → 0.639; docs/tuning.md, ``JUDGED_STEPS``) ...
 JUDGED_STEPS = 10
 #: ... those fitting within this ratio of the best one (point-to-plane, after ``POLISH_STEPS``), and only they
 #: compete before the judge: every max angle, 280 pairs a suite, recall@5° and the flag within 1–4 pairs of
-#: every pose's, in 0.6–0.8× the time on those pairs (docs/tuning.md, ``JUDGED_RATIO``).
+#: every pose's, in 0.6–0.9× the time on those pairs (docs/tuning.md, ``JUDGED_RATIO``).
 JUDGED_RATIO = 2.0
 #: Fraction of closest matches kept by the polish and by the fit score (partial overlap, outliers).
 TRIM = 0.9
